@@ -1,0 +1,118 @@
+"""The Föppl–von Kármán energy as small UFL functions (SPEC §1–§2).
+
+Everything here is pure: it takes UFL operands and returns UFL. The mixed functional
+
+    Pi(w, Phi) = 1/2 a_b(w, w) - 1/2 a_s(Phi, Phi) + 1/2 sum_K int_K cof(Hess Phi) grad w.grad w
+                 - <lambda_p, Phi> + D <Omega_p, w>
+
+is assembled from these pieces in :mod:`fvk_dolfinx.plate`; residual and Jacobian follow by
+``ufl.derivative``.
+"""
+
+import ufl
+
+
+def hessian(f):
+    """Hessian of a scalar field (cellwise for C0 Lagrange functions)."""
+    return ufl.grad(ufl.grad(f))
+
+
+def cofactor(A):
+    """Cofactor of a 2x2 tensor: ``cof(A) = [[A22, -A21], [-A12, A11]]``."""
+    return ufl.as_matrix([[A[1, 1], -A[1, 0]], [-A[0, 1], A[0, 0]]])
+
+
+def bracket(f, g):
+    """Monge–Ampère bracket ``[f, g] = f_11 g_22 + f_22 g_11 - 2 f_12 g_12``."""
+    return ufl.inner(cofactor(hessian(f)), hessian(g))
+
+
+def airy_stress(airy):
+    """Membrane stress from the Airy function: ``sigma = cof(Hess Phi)``."""
+    return cofactor(hessian(airy))
+
+
+def bending_moments(deflection, D, nu):
+    """Bending moments ``M = D((1 - nu) Hess w + nu tr(Hess w) I)``."""
+    H = hessian(deflection)
+    return D * ((1 - nu) * H + nu * ufl.tr(H) * ufl.Identity(2))
+
+
+def membrane_compliance(airy, E, nu):
+    """Membrane strain of the Airy stress, ``N = ((1 + nu) Hess Phi - nu tr(Hess Phi) I) / E``.
+
+    ``1/2 N(Phi) : Hess Phi`` is the complementary (stress) energy density.
+    """
+    H = hessian(airy)
+    return ((1 + nu) * H - nu * ufl.tr(H) * ufl.Identity(2)) / E
+
+
+def normal_normal(M, n):
+    """``M_nn = n . M n``."""
+    return ufl.dot(n, ufl.dot(M, n))
+
+
+def slope_jump(f, n):
+    """``[[d_n f]] = grad f('+').n('+') + grad f('-').n('-')``: the sum of the outward slopes.
+
+    It is the same whichever cell is '+'; zero for a C1 field.
+    """
+    return ufl.dot(ufl.grad(f)("+"), n("+")) + ufl.dot(ufl.grad(f)("-"), n("-"))
+
+
+def cip_energy(f, operator, stiffness, beta, dx, dS, ds=None):
+    """C0 interior penalty energy ``1/2 a(f, f)`` of a fourth-order operator (SPEC §2).
+
+        1/2 sum_K int M(f):Hess f - sum_F int {M_nn} [[d_n f]] + 1/2 beta s/h_F int [[d_n f]]^2
+
+    Args:
+        f: the scalar field (C0 Lagrange).
+        operator: ``f -> M(f)``, e.g. :func:`bending_moments` with D, nu bound.
+        stiffness: the modulus ``s`` that scales the penalty (D, or 1/E for the membrane).
+        beta: dimensionless penalty (about 8 for P2).
+        dx, dS: cell and interior-facet measures.
+        ds: optional exterior-facet measure where the slope ``d_n f = 0`` is imposed weakly
+            (Nitsche); there the jump is ``d_n f`` and the average is one-sided.
+    """
+    mesh = f.ufl_function_space().mesh
+    n = ufl.FacetNormal(mesh)
+    h = ufl.CellDiameter(mesh)
+    M = operator(f)
+    H = hessian(f)
+    jump = slope_jump(f, n)
+    energy = (
+        0.5 * ufl.inner(M, H) * dx
+        - normal_normal(ufl.avg(M), n("+")) * jump * dS
+        + 0.5 * beta * stiffness / ufl.avg(h) * jump**2 * dS
+    )
+    if ds is not None:
+        dn = ufl.dot(ufl.grad(f), n)
+        energy += -normal_normal(M, n) * dn * ds + 0.5 * beta * stiffness / h * dn**2 * ds
+    return energy
+
+
+def fold_energy(deflection, operator, stiffness, beta, kink, dS_line):
+    """Prescribed slope jump ``[[d_n w]] = kink`` on a curve (SPEC §4, fold line).
+
+    Replacing ``[[d_n w]]`` by ``[[d_n w]] - kink`` in the facet terms of :func:`cip_energy`
+    on the curve adds (up to a constant) ``kink int_L ({M_nn} - beta D/h [[d_n w]]) dS``.
+    """
+    mesh = deflection.ufl_function_space().mesh
+    n = ufl.FacetNormal(mesh)
+    h = ufl.CellDiameter(mesh)
+    M = operator(deflection)
+    jump = slope_jump(deflection, n)
+    return kink * (normal_normal(ufl.avg(M), n("+")) - beta * stiffness / ufl.avg(h) * jump) * dS_line
+
+
+def coupling_energy(deflection, airy):
+    """``1/2 sum_K int_K cof(Hess Phi) grad w . grad w`` (integrand; multiply by dx).
+
+    Equal to ``-1/2 int Phi [w, w]`` when ``Phi = d_n Phi = 0`` on the boundary.
+    """
+    return 0.5 * ufl.dot(ufl.dot(airy_stress(airy), ufl.grad(deflection)), ufl.grad(deflection))
+
+
+def gaussian_curvature(deflection):
+    """Gaussian curvature of the shallow surface, ``det(Hess w) = 1/2 [w, w]``."""
+    return ufl.det(hessian(deflection))
