@@ -74,7 +74,7 @@ def cip_energy(f, operator, stiffness, beta, dx, dS, ds=None):
         ds: optional exterior-facet measure where the slope ``d_n f = 0`` is imposed weakly
             (Nitsche); there the jump is ``d_n f`` and the average is one-sided.
     """
-    mesh = f.ufl_function_space().mesh
+    mesh = ufl.domain.extract_unique_domain(f)
     n = ufl.FacetNormal(mesh)
     h = ufl.CellDiameter(mesh)
     M = operator(f)
@@ -97,7 +97,7 @@ def fold_energy(deflection, operator, stiffness, beta, kink, dS_line):
     Replacing ``[[d_n w]]`` by ``[[d_n w]] - kink`` in the facet terms of :func:`cip_energy`
     on the curve adds (up to a constant) ``kink int_L ({M_nn} - beta D/h [[d_n w]]) dS``.
     """
-    mesh = deflection.ufl_function_space().mesh
+    mesh = ufl.domain.extract_unique_domain(deflection)
     n = ufl.FacetNormal(mesh)
     h = ufl.CellDiameter(mesh)
     M = operator(deflection)
