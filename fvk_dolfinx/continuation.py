@@ -1,0 +1,1176 @@
+"""Pseudo-arclength continuation of F(u, lam) = 0, folds, bifurcations and branch switching.
+
+The engine knows nothing of plates: it asks a problem object (`ContinuationProblem`) for its
+residual, Jacobian, parameter derivative, functionals and stability count, all on PETSc objects.
+
+Method (Keller). A path point is (u, lam) with a unit tangent t = (t_u, t_lam) in the norm
+
+    ||(x, mu)||^2 = w <x, x> + mu^2,   <x, y> = problem.inner(x, y) or x.y / N (N: global size)
+
+so that with the default inner product the state counts as its root-mean-square value and is
+weighted comparably with the parameter whatever the mesh; `w` is `Settings.state_weight`.
+A step of length ds predicts (u, lam) + ds t and corrects with Newton on
+
+    F(u, lam) = 0,   w <t_u, u - u0> + t_lam (lam - lam0) - ds = 0,
+
+each iteration solved by block elimination: J is factored once (KSP preonly, MUMPS), then
+J z1 = -F and J z2 = -dF/dlam with that factorisation, and the scalar update follows from the
+constraint. The next tangent solves the same bordered system with the previous tangent as the
+border row, which keeps its orientation. Steps grow after fast corrector convergence, halve on
+failure or when the tangent turns by more than `Settings.max_angle`, down to `Settings.ds_min`.
+
+Events between two consecutive points (a, b), located on the arclength s in (0, ds) of the step
+from a:
+- fold: t_lam changes sign; Illinois (regula falsi) on s for t_lam(s) = 0;
+- bifurcation: the stability count changes (without a fold explaining a change by one);
+  bisection on s, then the eigenvalue of J nearest 0 is computed there with SLEPc.
+The located bifurcation state is written to a file; `Continuation.switch_branch` takes the
+kernel vector of J there (SLEPc shift-and-invert at 0, MUMPS) as the new tangent (t_u, 0), which
+is the pitchfork's buckled direction off a symmetric branch.
+
+Files in `output_dir` for a path called NAME (all written by rank 0 or collectively):
+- NAME.csv: one row per point, appended and flushed as the run goes;
+- NAME_checkpoint.json plus NAME_state_K.dat and NAME_tangent_K.dat: the last accepted step,
+  committed atomically (the json is written to a temporary name and renamed last);
+- NAME_point_R.dat: the state at each located bifurcation (R is its CSV row);
+- NAME.png: the bifurcation diagram, at the end of the run (also after a failure).
+A resumed run (`Continuation.resume`) must use the same number of ranks as the run that wrote
+the files (state files hold vectors in the problem's parallel dof order).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import pathlib
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import numpy as np
+
+__all__ = [
+    "Continuation",
+    "ContinuationError",
+    "ContinuationProblem",
+    "ContinuationResult",
+    "MumpsInertia",
+    "PathPoint",
+    "PathStart",
+    "Settings",
+    "plot_diagram",
+    "read_vec_state",
+    "write_vec_state",
+]
+
+
+# ------------------------------------------------------------------------------------------------
+# The problem contract
+# ------------------------------------------------------------------------------------------------
+@runtime_checkable
+class ContinuationProblem(Protocol):
+    """What the continuation engine needs from a problem F(u, lam) = 0.
+
+    Every vector the engine passes in was made by `create_state` (same parallel layout, ghosted
+    if the problem's vectors are). All methods are collective on `comm`. Dirichlet conditions
+    enter as rows F = u - g (with identity rows in J and zero rows in dF/dlam) so that the
+    system stays square.
+
+    Optional members the engine uses when present:
+        options_prefix (str): PETSc options prefix, the same on every rank; the engine's own
+            solvers live under OPTIONS_PREFIX + "cont_".
+        inner(x, y) -> float: the state inner product used in the arclength norm (default:
+            x.y / global size).
+    """
+
+    comm: MPI.Comm
+
+    def create_state(self) -> PETSc.Vec:
+        """A new state vector (its values are not used)."""
+        ...
+
+    def create_jacobian(self) -> PETSc.Mat:
+        """A new matrix with the Jacobian's layout and sparsity."""
+        ...
+
+    def residual(self, u: PETSc.Vec, lam: float, F: PETSc.Vec) -> None:
+        """Assemble F(u, lam) into F (overwritten)."""
+        ...
+
+    def jacobian(self, u: PETSc.Vec, lam: float, J: PETSc.Mat) -> None:
+        """Assemble dF/du(u, lam) into J (overwritten and assembled); symmetric for us."""
+        ...
+
+    def dF_dlam(self, u: PETSc.Vec, lam: float, out: PETSc.Vec) -> None:
+        """Assemble dF/dlam(u, lam) into out (overwritten)."""
+        ...
+
+    def functionals(self, u: PETSc.Vec, lam: float) -> dict[str, float]:
+        """Global scalar values to record (the same keys, in the same order, every call)."""
+        ...
+
+    def stability(self, u: PETSc.Vec, lam: float) -> int | None:
+        """Number of unstable directions at a converged state (None: cannot tell)."""
+        ...
+
+    def write_state(self, u: PETSc.Vec, lam: float, path: str) -> None:
+        """Write (u, lam) to path (the engine never passes the path of a good file)."""
+        ...
+
+    def read_state(self, path: str) -> tuple[PETSc.Vec, float]:
+        """Read what `write_state` wrote, as a new vector (with the same number of ranks)."""
+        ...
+
+
+# ------------------------------------------------------------------------------------------------
+# Helpers the problems can share
+# ------------------------------------------------------------------------------------------------
+def _push_options(prefix: str, options: dict[str, Any]) -> None:
+    """Put options into the PETSc database under prefix (None means a flag without value)."""
+    db = PETSc.Options(prefix)
+    for key, value in options.items():
+        db[key] = "" if value is None else value
+
+
+class MumpsInertia:
+    """Inertia (negative, zero, positive eigenvalue counts) of a symmetric matrix by MUMPS LDL^T.
+
+    The factorisation is PETSc's Cholesky with MUMPS (symmetric indefinite, sym = 2), with null
+    pivot detection (ICNTL(24) = 1) and the root node factored without ScaLAPACK
+    (ICNTL(13) = 1), which the inertia needs in parallel.
+
+    Args:
+        comm: communicator of the matrices.
+        options_prefix: PETSc options prefix (the same on every rank).
+        options: extra options under that prefix.
+    """
+
+    def __init__(self, comm: MPI.Comm, options_prefix: str, options: dict | None = None):
+        defaults = {
+            "ksp_type": "preonly",
+            "pc_type": "cholesky",
+            "pc_factor_mat_solver_type": "mumps",
+            "mat_mumps_icntl_24": 1,
+            "mat_mumps_icntl_13": 1,
+        }
+        _push_options(options_prefix, defaults | (options or {}))
+        self._ksp = PETSc.KSP().create(comm)
+        self._ksp.setOptionsPrefix(options_prefix)
+        self._ksp.setFromOptions()
+
+    def __call__(self, J: PETSc.Mat) -> tuple[int, int, int]:
+        """(negative, zero, positive) counts for the assembled symmetric matrix J."""
+        J.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        self._ksp.setOperators(J)
+        self._ksp.setUp()
+        negative, zero, positive = self._ksp.getPC().getFactorMatrix().getInertia()
+        # Release the factor (and the reference to J) until the next call.
+        self._ksp.reset()
+        self._ksp.setFromOptions()
+        return int(negative), int(zero), int(positive)
+
+    def destroy(self) -> None:
+        """Free the KSP."""
+        self._ksp.destroy()
+
+
+def write_vec_state(u: PETSc.Vec, lam: float, path: str | os.PathLike) -> None:
+    """Write (u, lam) to a PETSc binary file, atomically (temporary name, then rename).
+
+    Collective. The vector is stored in PETSc's global order, so reading it back into a vector
+    with the same parallel layout (same number of ranks, same partition) restores it exactly.
+    """
+    comm = u.getComm().tompi4py()
+    path = str(path)
+    tmp = path + ".tmp"
+    viewer = PETSc.Viewer().createBinary(tmp, mode="w", comm=u.getComm())
+    u.view(viewer)
+    lam_vec = PETSc.Vec().createMPI((1 if comm.rank == 0 else 0, 1), comm=u.getComm())
+    if comm.rank == 0:
+        lam_vec.setValue(0, lam)
+    lam_vec.assemble()
+    lam_vec.view(viewer)
+    viewer.destroy()
+    lam_vec.destroy()
+    comm.barrier()
+    if comm.rank == 0:
+        os.replace(tmp, path)
+        for info in (tmp + ".info", path + ".info"):
+            if os.path.exists(info):
+                os.remove(info)
+    comm.barrier()
+
+
+def read_vec_state(u: PETSc.Vec, path: str | os.PathLike) -> float:
+    """Load the vector of a `write_vec_state` file into u (same layout); returns lam."""
+    viewer = PETSc.Viewer().createBinary(str(path), mode="r", comm=u.getComm())
+    u.load(viewer)
+    comm = u.getComm().tompi4py()
+    lam_vec = PETSc.Vec().createMPI((1 if comm.rank == 0 else 0, 1), comm=u.getComm())
+    lam_vec.load(viewer)
+    lam = comm.bcast(float(lam_vec.getArray()[0]) if comm.rank == 0 else None, root=0)
+    viewer.destroy()
+    lam_vec.destroy()
+    return lam
+
+
+# ------------------------------------------------------------------------------------------------
+# Settings, points, results
+# ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class Settings:
+    """Parameters of the continuation.
+
+    Attributes:
+        ds: initial arclength step.
+        ds_min: smallest step before giving up (ContinuationError).
+        ds_max: largest step.
+        grow: step factor after a fast corrector (at most `fast_its` Newton iterations).
+        fast_its: Newton iterations counted as fast.
+        max_its: Newton iterations per corrector.
+        atol: absolute tolerance on ||F||_2.
+        rtol: tolerance on ||F||_2 relative to the predictor's residual.
+        max_angle: largest turn of the tangent in one step (radians) before the step is redone
+            with half the step.
+        state_weight: w in the arclength norm w <x, x> + mu^2.
+        event_tol: arclength bracket at which fold/bifurcation location stops.
+        fold_tol: |t_lam| at which fold location stops.
+        max_event_its: iterations of an event location.
+        solver_options: KSP/PC options of the corrector (under PREFIX + "cont_").
+        eps_options: SLEPc options of the kernel computation (under PREFIX + "cont_eps_").
+        diagram_functional: functional on the diagram's vertical axis (default: the first).
+    """
+
+    ds: float = 0.1
+    ds_min: float = 1e-4
+    ds_max: float = 1.0
+    grow: float = 1.5
+    fast_its: int = 3
+    max_its: int = 10
+    atol: float = 1e-10
+    rtol: float = 1e-10
+    max_angle: float = 0.5
+    state_weight: float = 1.0
+    event_tol: float = 1e-6
+    fold_tol: float = 1e-8
+    max_event_its: int = 60
+    solver_options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    eps_options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    diagram_functional: str | None = None
+
+
+KINDS = ("start", "regular", "fold", "bifurcation", "target")
+
+
+@dataclasses.dataclass
+class PathPoint:
+    """One point of a path (one CSV row).
+
+    Attributes:
+        step: accepted step that produced it (0: the start; events carry their step's number).
+        kind: 'start', 'regular', 'fold', 'bifurcation' or 'target' (landed on lam_target).
+        lam: parameter value.
+        ds: the step's arclength (for an event: the arclength from the previous point).
+        newton_its: corrector iterations.
+        stability: unstable directions (None if unknown, and at folds, where it is ambiguous).
+        arclength: cumulative arclength from the start of the path.
+        functionals: the problem's functionals.
+        tangent_lam: parameter component of the unit tangent (|t_lam| < fold_tol at a fold).
+        eigenvalue: at a bifurcation, the eigenvalue of J nearest 0.
+        bracket: arclength width of the final bracket of an event location.
+        state_file: file name (in the output folder) of the state at a bifurcation.
+    """
+
+    step: int
+    kind: str
+    lam: float
+    ds: float
+    newton_its: int
+    stability: int | None
+    arclength: float
+    functionals: dict[str, float]
+    tangent_lam: float | None = None
+    eigenvalue: float | None = None
+    bracket: float | None = None
+    state_file: str | None = None
+
+
+_FIXED_COLUMNS = (
+    "step", "kind", "lam", "ds", "newton_its", "stability", "arclength",
+    "tangent_lam", "eigenvalue", "bracket", "state_file",
+)  # fmt: skip
+
+
+def _point_to_row(p: PathPoint, names: list[str]) -> list[str]:
+    def num(x):
+        return "" if x is None else repr(float(x))
+
+    fixed = [
+        str(p.step), p.kind, num(p.lam), num(p.ds), str(p.newton_its),
+        "" if p.stability is None else str(p.stability), num(p.arclength),
+        num(p.tangent_lam), num(p.eigenvalue), num(p.bracket), p.state_file or "",
+    ]  # fmt: skip
+    return fixed + [num(p.functionals[n]) for n in names]
+
+
+def _row_to_point(row: dict[str, str], names: list[str]) -> PathPoint:
+    def opt(key, kind=float):
+        return None if row[key] == "" else kind(row[key])
+
+    return PathPoint(
+        step=int(row["step"]), kind=row["kind"], lam=float(row["lam"]), ds=float(row["ds"]),
+        newton_its=int(row["newton_its"]), stability=opt("stability", int),
+        arclength=float(row["arclength"]), functionals={n: float(row[n]) for n in names},
+        tangent_lam=opt("tangent_lam"), eigenvalue=opt("eigenvalue"), bracket=opt("bracket"),
+        state_file=row["state_file"] or None,
+    )  # fmt: skip
+
+
+@dataclasses.dataclass
+class PathStart:
+    """Where a path starts: a converged state and the tangent of its first step.
+
+    Attributes:
+        u: converged state.
+        lam: its parameter.
+        tangent_u, tangent_lam: unit tangent (in the arclength norm) of the first step.
+        ds: first step (None: `Settings.ds`).
+        skip_first_bifurcation: do not look for a stability change in the first step (the
+            start is a bifurcation point itself, whose count is ambiguous).
+    """
+
+    u: PETSc.Vec
+    lam: float
+    tangent_u: PETSc.Vec
+    tangent_lam: float
+    ds: float | None = None
+    skip_first_bifurcation: bool = True
+
+
+@dataclasses.dataclass
+class ContinuationResult:
+    """The outcome of a run.
+
+    Attributes:
+        points: every point of the path, in path order (the CSV rows).
+        u, lam: final state.
+        tangent_u, tangent_lam: final unit tangent.
+        status: 'target', 'max_steps', 'max_special' or 'failed'.
+        csv_path, png_path, output_dir: files.
+    """
+
+    points: list[PathPoint]
+    u: PETSc.Vec | None
+    lam: float
+    tangent_u: PETSc.Vec | None
+    tangent_lam: float
+    status: str
+    csv_path: pathlib.Path
+    png_path: pathlib.Path
+    output_dir: pathlib.Path
+
+    @property
+    def folds(self) -> list[PathPoint]:
+        """The located folds."""
+        return [p for p in self.points if p.kind == "fold"]
+
+    @property
+    def bifurcations(self) -> list[PathPoint]:
+        """The located bifurcations."""
+        return [p for p in self.points if p.kind == "bifurcation"]
+
+    def destroy(self) -> None:
+        """Free the final state's vectors."""
+        for v in (self.u, self.tangent_u):
+            if v is not None:
+                v.destroy()
+
+
+class ContinuationError(RuntimeError):
+    """The corrector failed down to the smallest step.
+
+    Attributes:
+        lam: parameter of the last good point.
+        ds: the last step tried.
+        residual: ||F|| of the last corrector iterate.
+        result: the path up to the last good point (its files are intact).
+    """
+
+    def __init__(self, message: str, lam: float, ds: float, residual: float, result=None):
+        super().__init__(message)
+        self.lam, self.ds, self.residual, self.result = lam, ds, residual, result
+
+
+# ------------------------------------------------------------------------------------------------
+# Diagram
+# ------------------------------------------------------------------------------------------------
+def _segment_stable(a: PathPoint, b: PathPoint) -> bool | None:
+    """Stability of the path between two points (a special point's own count is ambiguous)."""
+    special = ("fold", "bifurcation", "start")
+    ref = a if b.kind in special and a.kind not in special else b
+    return None if ref.stability is None else ref.stability == 0
+
+
+def plot_diagram(
+    paths: list[list[PathPoint]],
+    path: str | os.PathLike,
+    functional: str | None = None,
+    labels: list[str] | None = None,
+    title: str | None = None,
+) -> None:
+    """Draw lam against a functional: stable solid, unstable dashed, unknown dotted.
+
+    Folds are marked with circles, bifurcations with stars. Call on one rank only (the engine
+    calls it on rank 0); the file is written atomically.
+
+    Args:
+        paths: one list of points per branch.
+        path: PNG file name.
+        functional: vertical axis (default: the first functional).
+        labels: legend entries, one per branch.
+        title: figure title.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    styles = {True: "-", False: "--", None: ":"}
+    for i, points in enumerate(paths):
+        if not points:
+            continue
+        name = functional or next(iter(points[0].functionals))
+        color = f"C{i}"
+        for a, b in zip(points[:-1], points[1:], strict=True):
+            ax.plot([a.lam, b.lam], [a.functionals[name], b.functionals[name]],
+                    styles[_segment_stable(a, b)], color=color, lw=1.5)  # fmt: skip
+        ax.plot([], [], "-", color=color, label=labels[i] if labels else None)
+        for kind, marker in (("fold", "o"), ("bifurcation", "*")):
+            sel = [p for p in points if p.kind == kind]
+            ax.plot([p.lam for p in sel], [p.functionals[name] for p in sel], marker,
+                    color="k", ms=8, mfc="none" if kind == "fold" else "k", ls="none")  # fmt: skip
+        ax.set_ylabel(name)
+    ax.set_xlabel("lam")
+    ax.plot([], [], "k-", label="stable")
+    ax.plot([], [], "k--", label="unstable")
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    tmp = str(path) + ".tmp"
+    fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------------------------------------
+# The engine
+# ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class _Step:
+    """Outcome of one corrector."""
+
+    ok: bool
+    u: PETSc.Vec | None
+    lam: float
+    its: int
+    residual: float
+    reason: str = ""
+
+
+class Continuation:
+    """Pseudo-arclength continuation of a `ContinuationProblem`.
+
+    Args:
+        problem: the problem.
+        output_dir: folder for the table, checkpoints and diagram (made if missing).
+        name: file name stem of this path's files.
+        settings: step and solver parameters.
+        options_prefix: PETSc prefix (default: the problem's `options_prefix` or "fvk_");
+            the engine's solvers use PREFIX + "cont_" and PREFIX + "cont_eps_".
+        verbosity: 0 silent, 1 a line per step and event, 2 also Newton iterations (rank 0).
+        callback: called as callback(point, result) on every rank after each accepted step has
+            been written; an exception raised there stops the run with the files intact.
+    """
+
+    def __init__(
+        self,
+        problem: ContinuationProblem,
+        output_dir: str | os.PathLike,
+        name: str = "path",
+        settings: Settings | None = None,
+        options_prefix: str | None = None,
+        verbosity: int = 1,
+        callback: Callable[[PathPoint, ContinuationResult], None] | None = None,
+    ):
+        self.problem = problem
+        self.comm = problem.comm
+        self.settings = settings or Settings()
+        self.output_dir = pathlib.Path(output_dir)
+        self.name = name
+        self.verbosity = verbosity
+        self.callback = callback
+        prefix = options_prefix or getattr(problem, "options_prefix", None) or "fvk_"
+        self._prefix = prefix + "cont_"
+        if self.comm.rank == 0:
+            self.output_dir.mkdir(parents=True, exist_ok=True)
+        self.comm.barrier()
+        self._J = problem.create_jacobian()
+        self._ksp = self._make_ksp()
+        self._F, self._F_lam = problem.create_state(), problem.create_state()
+        self._z1, self._z2, self._tmp = (problem.create_state() for _ in range(3))
+        self._size = self._F.getSize()
+        self._names: list[str] = []
+
+    # -- files -----------------------------------------------------------------------------------
+    @property
+    def csv_path(self) -> pathlib.Path:
+        """The path table."""
+        return self.output_dir / f"{self.name}.csv"
+
+    @property
+    def png_path(self) -> pathlib.Path:
+        """The bifurcation diagram."""
+        return self.output_dir / f"{self.name}.png"
+
+    @property
+    def checkpoint_path(self) -> pathlib.Path:
+        """The json naming the last accepted step's files."""
+        return self.output_dir / f"{self.name}_checkpoint.json"
+
+    def _on_root(self, fn: Callable[[], Any]) -> Any:
+        """fn() on rank 0, its value broadcast; an exception there is raised on every rank."""
+        value, error = None, None
+        if self.comm.rank == 0:
+            try:
+                value = fn()
+            except Exception as exc:  # re-raised on every rank below (no deadlock)
+                error = f"{type(exc).__name__}: {exc}"
+        value, error = self.comm.bcast((value, error), root=0)
+        if error is not None:
+            raise RuntimeError(f"on rank 0: {error}")
+        return value
+
+    def _log(self, message: str, level: int = 1) -> None:
+        if self.verbosity >= level and self.comm.rank == 0:
+            print(message, flush=True)
+
+    # -- linear algebra --------------------------------------------------------------------------
+    def _make_ksp(self) -> PETSc.KSP:
+        defaults = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+        _push_options(self._prefix, defaults | self.settings.solver_options)
+        ksp = PETSc.KSP().create(self.comm)
+        ksp.setOptionsPrefix(self._prefix)
+        ksp.setFromOptions()
+        return ksp
+
+    def _factor(self, u: PETSc.Vec, lam: float) -> None:
+        self.problem.jacobian(u, lam, self._J)
+        self._ksp.setOperators(self._J)
+        self._ksp.setUp()
+
+    def _solve(self, b: PETSc.Vec, x: PETSc.Vec) -> bool:
+        self._ksp.solve(b, x)
+        return self._ksp.getConvergedReason() > 0
+
+    def _dot(self, x: PETSc.Vec, y: PETSc.Vec) -> float:
+        """The weighted state inner product of the arclength norm."""
+        inner = getattr(self.problem, "inner", None)
+        value = inner(x, y) if inner is not None else x.dot(y) / self._size
+        return self.settings.state_weight * value
+
+    def _bordered_solve(self, u, lam, tu, tlam, rhs_scalar, with_F=True) -> tuple[bool, float]:
+        """With J factored at (u, lam): z1 = -J^-1 F, z2 = -J^-1 F_lam and the scalar update.
+
+        Solves [J F_lam; w tu^T tlam] [du; dlam] = [-F; rhs_scalar]. Returns (ok, dlam); the
+        state update is z1 + dlam z2. F must be in self._F (with_F=False: F = 0, z1 = 0).
+        """
+        ok = True
+        if with_F:
+            self._F.scale(-1.0)
+            ok = self._solve(self._F, self._z1)
+            self._F.scale(-1.0)
+        self.problem.dF_dlam(u, lam, self._F_lam)
+        self._F_lam.scale(-1.0)
+        ok = self._solve(self._F_lam, self._z2) and ok
+        a1 = self._dot(tu, self._z1) if tu is not None and with_F else 0.0
+        a2 = self._dot(tu, self._z2) if tu is not None else 0.0
+        denominator = a2 + tlam
+        if not ok or denominator == 0.0 or not math.isfinite(denominator):
+            return False, 0.0
+        return True, (rhs_scalar - a1) / denominator
+
+    def _constraint(self, u, lam, u0, lam0, tu, tlam, ds) -> float:
+        value = tlam * (lam - lam0) - ds
+        if tu is not None:
+            u.copy(self._tmp)
+            self._tmp.axpy(-1.0, u0)
+            value += self._dot(tu, self._tmp)
+        return value
+
+    def _correct(self, u_pred, lam_pred, u0, lam0, tu, tlam, ds) -> _Step:
+        """Newton on F = 0 and the arclength constraint, from the predictor (u_pred, lam_pred).
+
+        tu = None with tlam = 1 fixes lam = lam0 + ds (a natural-parameter step).
+        """
+        s = self.settings
+        u, lam = u_pred.copy(), lam_pred
+        f0 = None
+        fn = math.inf
+        for it in range(s.max_its + 1):
+            self.problem.residual(u, lam, self._F)
+            fn = self._F.norm()
+            n = self._constraint(u, lam, u0, lam0, tu, tlam, ds)
+            f0 = fn if f0 is None else f0
+            self._log(f"      newton {it}: |F| = {fn:.3e}  |N| = {abs(n):.3e}", 2)
+            if not math.isfinite(fn):
+                return self._fail(u, lam, it, fn, "non-finite residual")
+            if fn <= max(s.atol, s.rtol * f0) and abs(n) <= 1e-12 * (1.0 + abs(ds)):
+                return _Step(True, u, lam, it, fn)
+            if it == s.max_its or fn > 1e8 * max(f0, s.atol):
+                break
+            self._factor(u, lam)
+            ok, dlam = self._bordered_solve(u, lam, tu, tlam, -n)
+            if not ok:
+                return self._fail(u, lam, it, fn, "linear solve failed")
+            u.axpy(1.0, self._z1)
+            u.axpy(dlam, self._z2)
+            lam += dlam
+        return self._fail(u, lam, s.max_its, fn, "no convergence")
+
+    @staticmethod
+    def _fail(u, lam, its, fn, reason) -> _Step:
+        u.destroy()
+        return _Step(False, None, lam, its, fn, reason)
+
+    def _tangent(self, u, lam, tu_prev, tlam_prev) -> tuple[PETSc.Vec | None, float]:
+        """Unit tangent at a converged point, oriented by the previous tangent.
+
+        Solves [J F_lam; w t_prev_u^T t_prev_lam] [t_u; t_lam] = [0; 1] by block elimination and
+        normalises; returns (None, nan) if the system is singular.
+        """
+        self._factor(u, lam)
+        ok, tlam = self._bordered_solve(u, lam, tu_prev, tlam_prev, 1.0, with_F=False)
+        if not ok:
+            return None, math.nan
+        tu = self._z2.copy()
+        tu.scale(tlam)
+        norm = math.sqrt(self._dot(tu, tu) + tlam**2)
+        tu.scale(1.0 / norm)
+        return tu, tlam / norm
+
+    def _point_on_step(self, base, s: float):
+        """Correct the step of length s from base = (u, lam, tu, tlam); with its tangent."""
+        u0, lam0, tu, tlam = base
+        pred = u0.copy()
+        pred.axpy(s, tu)
+        step = self._correct(pred, lam0 + s * tlam, u0, lam0, tu, tlam, s)
+        pred.destroy()
+        if not step.ok:
+            return step, None, math.nan
+        t_u, t_lam = self._tangent(step.u, step.lam, tu, tlam)
+        return step, t_u, t_lam
+
+    # -- events ----------------------------------------------------------------------------------
+    def _locate_fold(self, base, ds: float, g_b: float):
+        """Illinois iteration on s in (0, ds) for t_lam(s) = 0. Returns (step, s, t_lam, width)."""
+        s_cfg = self.settings
+        a, ga, b, gb = 0.0, base[3], ds, g_b
+        best = None
+        for _ in range(s_cfg.max_event_its):
+            s = b - gb * (b - a) / (gb - ga)
+            step, tu, g = self._point_on_step(base, s)
+            if tu is not None:
+                tu.destroy()
+            if not step.ok:  # fall back to bisection where the secant lands badly
+                s = 0.5 * (a + b)
+                step, tu, g = self._point_on_step(base, s)
+                if tu is not None:
+                    tu.destroy()
+                if not step.ok:
+                    break
+            if best is not None:
+                best[0].u.destroy()
+            best = (step, s, g)
+            if g * gb < 0:
+                a, ga = b, gb
+            else:
+                ga *= 0.5
+            b, gb = s, g
+            if abs(g) <= s_cfg.fold_tol or abs(b - a) <= s_cfg.event_tol:
+                break
+        if best is None:
+            return None
+        return best[0], best[1], best[2], abs(b - a)
+
+    def _locate_bifurcation(self, base, ds: float, count_a: int):
+        """Bisection on s in (0, ds) for the change of the stability count."""
+        a, b = 0.0, ds
+        for _ in range(self.settings.max_event_its):
+            if b - a <= self.settings.event_tol:
+                break
+            m = 0.5 * (a + b)
+            step, tu, _ = self._point_on_step(base, m)
+            if tu is not None:
+                tu.destroy()
+            if not step.ok:
+                break
+            count = self.problem.stability(step.u, step.lam)
+            step.u.destroy()
+            a, b = (m, b) if count == count_a else (a, m)
+        s = 0.5 * (a + b)
+        step, tu, t_lam = self._point_on_step(base, s)
+        if tu is not None:
+            tu.destroy()
+        return (step, s, t_lam, b - a) if step.ok else None
+
+    def _kernel(self, u: PETSc.Vec, lam: float, nev: int = 1):
+        """Eigenpairs of J(u, lam) nearest 0 by SLEPc shift-and-invert (MUMPS in the ST's KSP).
+
+        Returns a list of (eigenvalue, eigenvector) sorted by |eigenvalue|.
+        """
+        from slepc4py import SLEPc
+
+        prefix = self._prefix + "eps_"
+        defaults = {
+            "eps_tol": 1e-10,
+            "st_ksp_type": "preonly",
+            "st_pc_type": "lu",
+            "st_pc_factor_mat_solver_type": "mumps",
+        }
+        _push_options(prefix, defaults | self.settings.eps_options)
+        self.problem.jacobian(u, lam, self._J)
+        eps = SLEPc.EPS().create(self.comm)
+        eps.setOptionsPrefix(prefix)
+        eps.setOperators(self._J)
+        eps.setProblemType(SLEPc.EPS.ProblemType.HEP)
+        eps.setDimensions(nev=nev)
+        eps.setWhichEigenpairs(SLEPc.EPS.Which.TARGET_MAGNITUDE)
+        eps.setTarget(0.0)
+        eps.getST().setType(SLEPc.ST.Type.SINVERT)
+        eps.setFromOptions()
+        eps.solve()
+        pairs = []
+        for i in range(min(eps.getConverged(), nev)):
+            vec = self.problem.create_state()
+            value = eps.getEigenpair(i, vec).real
+            pairs.append((value, vec))
+        eps.destroy()
+        if len(pairs) < nev:
+            for _, vec in pairs:
+                vec.destroy()
+            raise RuntimeError(f"SLEPc found {len(pairs)} of {nev} eigenpairs near 0")
+        return sorted(pairs, key=lambda p: abs(p[0]))
+
+    # -- table and checkpoints -------------------------------------------------------------------
+    def _open_table(self) -> None:
+        def write():
+            tmp = str(self.csv_path) + ".tmp"
+            with open(tmp, "w", newline="") as f:
+                csv.writer(f).writerow(list(_FIXED_COLUMNS) + self._names)
+            os.replace(tmp, self.csv_path)
+
+        self._on_root(write)
+
+    def _record(self, point: PathPoint, points: list[PathPoint]) -> None:
+        """Append a point to the list and the CSV (rank 0, flushed)."""
+        if not self._names:
+            self._names = list(point.functionals)
+            self._open_table()
+        points.append(point)
+
+        def append():
+            with open(self.csv_path, "a", newline="") as f:
+                csv.writer(f).writerow(_point_to_row(point, self._names))
+                f.flush()
+                os.fsync(f.fileno())
+
+        self._on_root(append)
+        self._log(self._progress(point))
+
+    def _progress(self, p: PathPoint) -> str:
+        values = "  ".join(f"{k} {v:.6g}" for k, v in p.functionals.items())
+        extra = ""
+        if p.kind == "fold":
+            extra = f"  t_lam {p.tangent_lam:.2e}  bracket {p.bracket:.1e}"
+        elif p.kind == "bifurcation":
+            extra = f"  eig {p.eigenvalue:.3e}  bracket {p.bracket:.1e}"
+        stab = "?" if p.stability is None else p.stability
+        return (f"{p.kind:>11s} step {p.step:4d}  lam {p.lam:.8g}  ds {p.ds:.3g}  "
+                f"its {p.newton_its}  unstable {stab}  {values}{extra}")  # fmt: skip
+
+    def _make_point(self, step, kind, u, lam, ds, its, arclength, stability=None, **extra):
+        return PathPoint(
+            step=step, kind=kind, lam=lam, ds=ds, newton_its=its, stability=stability,
+            arclength=arclength, functionals=self.problem.functionals(u, lam), **extra,
+        )  # fmt: skip
+
+    def _checkpoint(self, state: dict, u, lam, tu, tlam) -> None:
+        """Write the step's state and tangent, then commit them by renaming the json."""
+        k = state["step"]
+        files = {"state": f"{self.name}_state_{k}.dat", "tangent": f"{self.name}_tangent_{k}.dat"}
+        self.problem.write_state(u, lam, str(self.output_dir / files["state"]))
+        self.problem.write_state(tu, tlam, str(self.output_dir / files["tangent"]))
+
+        def commit():
+            old = self._read_json() if self.checkpoint_path.exists() else None
+            tmp = str(self.checkpoint_path) + ".tmp"
+            with open(tmp, "w") as f:
+                json.dump(state | files | {"functionals": self._names}, f, indent=1)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.checkpoint_path)
+            if old is not None:  # the previous step's files are no longer referenced
+                for key in ("state", "tangent"):
+                    if old[key] != files[key]:
+                        (self.output_dir / old[key]).unlink(missing_ok=True)
+
+        self._on_root(commit)
+
+    def _read_json(self) -> dict:
+        with open(self.checkpoint_path) as f:
+            return json.load(f)
+
+    # -- the path --------------------------------------------------------------------------------
+    def run(
+        self,
+        u0: PETSc.Vec | None = None,
+        lam0: float | None = None,
+        start: PathStart | None = None,
+        direction: int = 1,
+        lam_target: float | None = None,
+        max_steps: int | None = None,
+        max_special: int | None = None,
+    ) -> ContinuationResult:
+        """Continue a new path (its files are overwritten).
+
+        Either u0, lam0 (u0 is corrected at fixed lam0 first; the first tangent has the sign of
+        `direction` in lam) or `start` (e.g. from `switch_branch`).
+
+        Args:
+            u0: initial guess of the first state.
+            lam0: first parameter value.
+            start: a converged start with its tangent.
+            direction: +1 or -1, the initial direction in lam.
+            lam_target: stop on this parameter value (landing exactly on it).
+            max_steps: stop after this many accepted steps.
+            max_special: stop after this many folds and bifurcations.
+
+        Returns:
+            The path. Raises ContinuationError (with `.result`) if the corrector fails at the
+            smallest step.
+        """
+        self._check_stops(lam_target, max_steps, max_special)
+        self._names = []
+        points: list[PathPoint] = []
+        if start is None:
+            if u0 is None or lam0 is None:
+                raise ValueError("give u0 and lam0, or start")
+            first = self._correct(u0, lam0, u0, lam0, None, 1.0, 0.0)
+            if not first.ok:
+                raise ContinuationError(
+                    f"the first state does not converge at lam = {lam0:.8g} "
+                    f"(|F| = {first.residual:.3e}, {first.reason})",
+                    lam0,
+                    0.0,
+                    first.residual,
+                )
+            u, lam = first.u, first.lam
+            tu, tlam = self._tangent(u, lam, None, float(np.sign(direction) or 1.0))
+            its, ds, skip = first.its, self.settings.ds, False
+        else:
+            u, lam, tu, tlam = start.u.copy(), start.lam, start.tangent_u.copy(), start.tangent_lam
+            its, ds = 0, start.ds or self.settings.ds
+            skip = start.skip_first_bifurcation
+        stab = self.problem.stability(u, lam)
+        self._record(self._make_point(0, "start", u, lam, 0.0, its, 0.0, stab,
+                                      tangent_lam=tlam), points)  # fmt: skip
+        state = {"step": 0, "ds": ds, "rows": len(points), "n_special": 0, "arclength": 0.0,
+                 "stability": stab, "skip_bifurcation": skip}  # fmt: skip
+        self._checkpoint(state, u, lam, tu, tlam)
+        return self._loop(state, points, u, lam, tu, tlam, lam_target, max_steps, max_special)
+
+    def resume(
+        self,
+        lam_target: float | None = None,
+        max_steps: int | None = None,
+        max_special: int | None = None,
+    ) -> ContinuationResult:
+        """Continue the path from its last committed step (same number of ranks as before).
+
+        Rows the interrupted run appended after its last checkpoint are dropped from the CSV
+        (they are computed again). The stop criteria count from the path's start.
+        """
+        self._check_stops(lam_target, max_steps, max_special)
+        state = self._on_root(self._read_json)
+        self._names = state["functionals"]
+        points = self._on_root(lambda: self._trim_table(state["rows"]))
+        u, lam = self.problem.read_state(str(self.output_dir / state["state"]))
+        tu, tlam = self.problem.read_state(str(self.output_dir / state["tangent"]))
+        self._log(f"resuming {self.name} at step {state['step']}, lam {lam:.8g}")
+        state = {k: state[k] for k in ("step", "ds", "rows", "n_special", "arclength",
+                                       "stability", "skip_bifurcation")}  # fmt: skip
+        return self._loop(state, points, u, lam, tu, tlam, lam_target, max_steps, max_special)
+
+    def _trim_table(self, rows: int) -> list[PathPoint]:
+        """Keep the header and the first `rows` rows of the CSV (rank 0); return them."""
+        with open(self.csv_path, newline="") as f:
+            table = list(csv.DictReader(f))
+        if len(table) < rows:
+            raise RuntimeError(f"{self.csv_path} has {len(table)} rows, the checkpoint {rows}")
+        if len(table) > rows:
+            tmp = str(self.csv_path) + ".tmp"
+            with open(tmp, "w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=list(_FIXED_COLUMNS) + self._names)
+                writer.writeheader()
+                writer.writerows(table[:rows])
+            os.replace(tmp, self.csv_path)
+        return [_row_to_point(r, self._names) for r in table[:rows]]
+
+    @staticmethod
+    def _check_stops(lam_target, max_steps, max_special) -> None:
+        if lam_target is None and max_steps is None and max_special is None:
+            raise ValueError("give at least one of lam_target, max_steps, max_special")
+
+    def _result(self, points, u, lam, tu, tlam, status) -> ContinuationResult:
+        return ContinuationResult(points, u, lam, tu, tlam, status, self.csv_path,
+                                  self.png_path, self.output_dir)  # fmt: skip
+
+    def _draw(self, points) -> None:
+        self._on_root(
+            lambda: plot_diagram(
+                [points], self.png_path, self.settings.diagram_functional, title=self.name
+            )
+        )
+
+    def _loop(self, state, points, u, lam, tu, tlam, lam_target, max_steps, max_special):
+        """Steps until a stop criterion; checkpoint after each."""
+        status = None
+        while status is None:
+            if max_steps is not None and state["step"] >= max_steps:
+                status = "max_steps"
+                break
+            if points[-1].kind == "target" and points[-1].lam == lam_target:
+                status = "target"  # a resumed run that had already landed
+                break
+            try:
+                new = self._advance(state, u, lam, tu, tlam)
+                step, t_u, t_lam, ds = new
+                state["step"] += 1
+                skip = state["skip_bifurcation"]
+                state["skip_bifurcation"] = False
+                landed = self._events_and_target(
+                    state, points, (u, lam, tu, tlam), new, lam_target, skip
+                )
+            except ContinuationError as error:
+                self._draw(points)
+                error.result = self._result(points, u, lam, tu, tlam, "failed")
+                raise
+            if landed is not None:
+                step.u.destroy()
+                t_u.destroy()
+                step, t_u, t_lam = landed
+                status = "target"
+            u.destroy()
+            tu.destroy()
+            u, lam, tu, tlam = step.u, step.lam, t_u, t_lam
+            state["ds"] = self._next_ds(ds, step.its)
+            state["rows"] = len(points)
+            self._checkpoint(state, u, lam, tu, tlam)
+            if max_special is not None and state["n_special"] >= max_special:
+                status = "max_special"
+            if self.callback is not None:
+                self.callback(points[-1], self._result(points, u, lam, tu, tlam, "running"))
+        self._draw(points)
+        return self._result(points, u, lam, tu, tlam, status)
+
+    def _next_ds(self, ds: float, its: int) -> float:
+        s = self.settings
+        return min(ds * s.grow, s.ds_max) if its <= s.fast_its else ds
+
+    def _advance(self, state, u, lam, tu, tlam):
+        """One accepted step: (corrector result, tangent_u, tangent_lam, ds used)."""
+        s = self.settings
+        ds = state["ds"]
+        while True:
+            step, t_u, t_lam = self._point_on_step((u, lam, tu, tlam), ds)
+            if step.ok and t_u is not None:
+                cos = self._dot(tu, t_u) + tlam * t_lam
+                if math.acos(max(-1.0, min(1.0, cos))) <= s.max_angle:
+                    return step, t_u, t_lam, ds
+                why = f"tangent turned by {math.degrees(math.acos(max(-1, min(1, cos)))):.1f} deg"
+                t_u.destroy()
+                step.u.destroy()
+            else:
+                why = step.reason or "singular tangent system"
+                if step.u is not None:
+                    step.u.destroy()
+            self._log(f"        step {state['step'] + 1} rejected at ds {ds:.3g}: {why}")
+            if ds * 0.5 < s.ds_min:
+                raise ContinuationError(
+                    f"continuation failed after lam = {lam:.10g} (step {state['step']}): the "
+                    f"corrector at ds = {ds:.3g} ended with {why} (|F| = {step.residual:.3e}) "
+                    f"and ds_min = {s.ds_min:.3g} forbids halving; the last good state is in "
+                    f"{self.output_dir / self.checkpoint_path.name}",
+                    lam,
+                    ds,
+                    step.residual,
+                )
+            ds *= 0.5
+
+    def _events_and_target(self, state, points, base, new, lam_target, skip_bifurcation):
+        """Locate events in the step from base, record them, land on the target if crossed.
+
+        Returns None or the landed (step, t_u, t_lam) that replaces the new point.
+        """
+        step, t_u, t_lam, ds = new
+        lam0 = base[1]
+        crossed = (
+            lam_target is not None
+            and lam0 != lam_target
+            and (lam0 - lam_target) * (step.lam - lam_target) <= 0
+        )
+        stab = self.problem.stability(step.u, step.lam)
+        events = []
+        fold = base[3] * t_lam < 0
+        if fold:
+            events.append(self._fold_point(state, base, ds, t_lam))
+        count_a = state["stability"]
+        changed = stab is not None and count_a is not None and stab != count_a
+        if changed and not skip_bifurcation and not (fold and abs(stab - count_a) == 1):
+            events.append(self._bifurcation_point(state, base, ds, count_a, len(points)))
+        for _, point in sorted(events, key=lambda e: e[0]):
+            if not crossed or (point.lam - lam_target) * (lam0 - lam_target) > 0:
+                self._record(point, points)
+                state["n_special"] += 1
+        landed = self._land(state, base, step, lam_target) if crossed else None
+        if landed is not None:
+            l_step, l_tu, l_tlam = landed
+            l_ds = math.sqrt(self._dist2(l_step.u, base[0]) + (l_step.lam - lam0) ** 2)
+            stab = self.problem.stability(l_step.u, l_step.lam)
+            state["arclength"] += l_ds
+            self._record(self._make_point(state["step"], "target", l_step.u, l_step.lam, l_ds,
+                                          l_step.its, state["arclength"], stab,
+                                          tangent_lam=l_tlam), points)  # fmt: skip
+        else:
+            state["arclength"] += ds
+            self._record(self._make_point(state["step"], "regular", step.u, step.lam, ds,
+                                          step.its, state["arclength"], stab,
+                                          tangent_lam=t_lam), points)  # fmt: skip
+        state["stability"] = stab
+        return landed
+
+    def _dist2(self, x, y) -> float:
+        x.copy(self._tmp)
+        self._tmp.axpy(-1.0, y)
+        return self._dot(self._tmp, self._tmp)
+
+    def _fold_point(self, state, base, ds, t_lam):
+        found = self._locate_fold(base, ds, t_lam)
+        if found is None:
+            raise ContinuationError(
+                f"fold location failed in step {state['step']} after lam = {base[1]:.10g}",
+                base[1], ds, math.nan)  # fmt: skip
+        f_step, s, g, width = found
+        # The stability count at the fold itself is ambiguous (an eigenvalue of J is ~0).
+        point = self._make_point(
+            state["step"],
+            "fold",
+            f_step.u,
+            f_step.lam,
+            s,
+            f_step.its,
+            state["arclength"] + s,
+            None,
+            tangent_lam=g,
+            bracket=width,
+        )
+        f_step.u.destroy()
+        return s, point
+
+    def _bifurcation_point(self, state, base, ds, count_a, row):
+        found = self._locate_bifurcation(base, ds, count_a)
+        if found is None:
+            raise ContinuationError(
+                f"bifurcation location failed in step {state['step']} after lam = {base[1]:.10g}",
+                base[1], ds, math.nan)  # fmt: skip
+        b_step, s, t_lam, width = found
+        value, vec = self._kernel(b_step.u, b_step.lam)[0]
+        vec.destroy()
+        state_file = f"{self.name}_point_{row}.dat"
+        self.problem.write_state(b_step.u, b_step.lam, str(self.output_dir / state_file))
+        point = self._make_point(
+            state["step"],
+            "bifurcation",
+            b_step.u,
+            b_step.lam,
+            s,
+            b_step.its,
+            state["arclength"] + s,
+            self.problem.stability(b_step.u, b_step.lam),
+            tangent_lam=t_lam,
+            eigenvalue=value,
+            bracket=width,
+            state_file=state_file,
+        )
+        b_step.u.destroy()
+        return s, point
+
+    def _land(self, state, base, step, lam_target):
+        """Natural-parameter step to lam_target from the secant between base and step."""
+        u0, lam0, tu, tlam = base
+        theta = (lam_target - lam0) / (step.lam - lam0)
+        pred = u0.copy()
+        pred.scale(1.0 - theta)
+        pred.axpy(theta, step.u)
+        landed = self._correct(pred, lam_target, u0, lam0, None, 1.0, lam_target - lam0)
+        pred.destroy()
+        if not landed.ok:
+            raise ContinuationError(
+                f"landing on lam_target = {lam_target:.10g} failed from lam = {lam0:.10g} "
+                f"(|F| = {landed.residual:.3e})",
+                lam0,
+                lam_target - lam0,
+                landed.residual,
+            )
+        landed.lam = lam_target  # exactly, not up to round-off
+        t_u, t_lam = self._tangent(landed.u, landed.lam, tu, tlam)
+        return landed, t_u, t_lam
+
+    # -- branch switching ------------------------------------------------------------------------
+    def switch_branch(
+        self, point: PathPoint, sign: int = 1, ds: float | None = None, mode: int = 0
+    ) -> PathStart:
+        """A start on the branch leaving a located bifurcation along J's kernel.
+
+        The tangent is (sign phi, 0) normalised, phi the eigenvector of J nearest 0 there
+        (number `mode` in order of |eigenvalue|): the new branch of a pitchfork off a symmetric
+        branch. Run it with `Continuation(...).run(start=...)` (another `name`).
+
+        Args:
+            point: a bifurcation point of a result of this engine (or one read from its CSV).
+            sign: +1 or -1, which of the two new half-branches.
+            ds: first step (default `Settings.ds`).
+            mode: which eigenvector (0: nearest 0), for multiple kernels.
+        """
+        if point.kind != "bifurcation" or point.state_file is None:
+            raise ValueError("switch_branch needs a located bifurcation point")
+        u, lam = self.problem.read_state(str(self.output_dir / point.state_file))
+        pairs = self._kernel(u, lam, nev=mode + 1)
+        phi = pairs[mode][1]
+        for _, vec in pairs[:mode] + pairs[mode + 1 :]:
+            vec.destroy()
+        phi.scale(float(np.sign(sign) or 1.0) / math.sqrt(self._dot(phi, phi)))
+        self._log(f"branch switch at lam {lam:.8g}: eigenvalue {pairs[mode][0]:.3e}, sign {sign}")
+        return PathStart(u=u, lam=lam, tangent_u=phi, tangent_lam=0.0, ds=ds)
+
+    def destroy(self) -> None:
+        """Free the engine's PETSc objects."""
+        for obj in (self._ksp, self._J, self._F, self._F_lam, self._z1, self._z2, self._tmp):
+            obj.destroy()
