@@ -28,6 +28,7 @@ import ufl
 __all__ = [
     "BendingGrowth",
     "Defect",
+    "DisclinationDensity",
     "DislocationLine",
     "DislocationLoop",
     "EdgeDislocation",
@@ -110,6 +111,21 @@ class WedgeDisclination(Defect):
 
     def point_terms(self, plate):
         return [PointTerm("airy", plate.site(self.site), value=-self.angle)]
+
+
+@dataclass(frozen=True)
+class DisclinationDensity(Defect):
+    """A continuous wedge-disclination density ``Theta`` (number, UFL expression or callable).
+
+    Energy term ``-int Theta Phi`` (Firstvk-discl); screened exactly by a stretching growth
+    with ``Lap Q = -Theta``.
+    """
+
+    density: Any
+    region: str | None = None
+
+    def energy(self, plate):
+        return -plate.strength * _field(self.density, plate) * plate.airy * plate.dx(self.region)
 
 
 @dataclass(frozen=True)

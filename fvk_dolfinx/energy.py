@@ -105,12 +105,26 @@ def fold_energy(deflection, operator, stiffness, beta, kink, dS_line):
     return kink * (normal_normal(ufl.avg(M), n("+")) - beta * stiffness / ufl.avg(h) * jump) * dS_line
 
 
-def coupling_energy(deflection, airy):
-    """``1/2 sum_K int_K cof(Hess Phi) grad w . grad w`` (integrand; multiply by dx).
+def coupling_energy(deflection, airy, dx, dS=None, ds=None, sign=-1.0):
+    """``1/2 int cof(Hess Phi) grad w . grad w``, consistent for C0 Phi.
 
-    Equal to ``-1/2 int Phi [w, w]`` when ``Phi = d_n Phi = 0`` on the boundary.
+    For smooth Phi with ``Phi = d_n Phi = 0`` on the boundary this equals
+    ``-1/2 int Phi [w, w]``. For C0 Phi the cellwise integral differs from it by
+    ``1/2 sum_F int [[d_n Phi]] (d_t w)^2`` (and the same with ``d_n Phi`` on the boundary),
+    which an exact solution does not make vanish for discrete test functions ``Phi``: the
+    facet terms, given ``dS`` and ``ds``, remove that inconsistency (they vanish for C1 Phi).
     """
-    return 0.5 * ufl.dot(ufl.dot(airy_stress(airy), ufl.grad(deflection)), ufl.grad(deflection))
+    mesh = ufl.domain.extract_unique_domain(deflection)
+    sigma = airy_stress(airy)
+    energy = 0.5 * ufl.dot(ufl.dot(sigma, ufl.grad(deflection)), ufl.grad(deflection)) * dx
+    n = ufl.FacetNormal(mesh)
+    t = ufl.as_vector([-n[1], n[0]])
+    if dS is not None:
+        dt_w = ufl.dot(ufl.grad(deflection)("+"), t("+"))
+        energy += sign * 0.5 * slope_jump(airy, n) * dt_w**2 * dS
+    if ds is not None:
+        energy += sign * 0.5 * ufl.dot(ufl.grad(airy), n) * ufl.dot(ufl.grad(deflection), t) ** 2 * ds
+    return energy
 
 
 def gaussian_curvature(deflection):

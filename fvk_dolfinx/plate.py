@@ -38,6 +38,7 @@ from fvk_dolfinx.point_sources import PointSource
 
 EDGE_KINDS = ("free", "clamped", "simply_supported")
 FIELDS = {"deflection": 0, "airy": 1}
+COUPLING_FACET_SIGN = -1.0  # see energy.coupling_energy
 
 
 def _global_sum(comm, value):
@@ -321,11 +322,14 @@ class FvKPlate:
                                     D, beta, self._dx, self._dS, ds_clamped)
         stretching = energy.cip_energy(phi, self.membrane_compliance, 1.0 / E, beta,
                                        self._dx, self._dS, self._ds)
-        coupling = energy.coupling_energy(w, phi)
+        def coupling(f):
+            return energy.coupling_energy(f, phi, self._dx, self._dS, self._ds,
+                                          sign=COUPLING_FACET_SIGN)
+
+        Pi = bending - stretching + coupling(w)
         for f in ([w0] if w0 is not None else []) + ([lam * self.psi] if self.psi else []):
-            coupling -= energy.coupling_energy(f, phi)
-        sources = [e for d in self.defects if (e := d.energy(self)) is not None]
-        Pi = bending - stretching + coupling * self._dx + sum(sources)
+            Pi -= coupling(f)
+        Pi += sum(e for d in self.defects if (e := d.energy(self)) is not None)
         self.Pi = Pi
 
         v, du = ufl.TestFunction(self.W), ufl.TrialFunction(self.W)
