@@ -472,6 +472,18 @@ class FvKPlate:
         J.destroy()
         return int(negative) - self._n_free_airy
 
+    def write_state(self, x: PETSc.Vec, lam: float, path: str) -> None:
+        """Write (x, lam) atomically (PETSc binary; read back with the same number of ranks)."""
+        from fvk_dolfinx.continuation import write_vec_state
+
+        write_vec_state(x, lam, path)
+
+    def read_state(self, path: str) -> tuple[PETSc.Vec, float]:
+        from fvk_dolfinx.continuation import read_vec_state
+
+        x = self.create_state()
+        return x, read_vec_state(x, path)
+
     # --- solving ------------------------------------------------------------------------------
     def solve(self, initial=None, *, perturbation=None, amplitude: float = 1e-2,
               snes_options: dict | None = None, verbose: bool = False):
