@@ -95,14 +95,16 @@ def fold_energy(deflection, operator, stiffness, beta, kink, dS_line):
     """Prescribed slope jump ``[[d_n w]] = kink`` on a curve (SPEC §4, fold line).
 
     Replacing ``[[d_n w]]`` by ``[[d_n w]] - kink`` in the facet terms of :func:`cip_energy`
-    on the curve adds (up to a constant) ``kink int_L ({M_nn} - beta D/h [[d_n w]]) dS``.
+    on the curve adds ``kink int_L ({M_nn} - beta D/h [[d_n w]] + beta D/(2h) kink) dS``; the
+    last (constant) term keeps the bending energy of an exact fold at zero.
     """
     mesh = ufl.domain.extract_unique_domain(deflection)
     n = ufl.FacetNormal(mesh)
     h = ufl.CellDiameter(mesh)
     M = operator(deflection)
     jump = slope_jump(deflection, n)
-    return kink * (normal_normal(ufl.avg(M), n("+")) - beta * stiffness / ufl.avg(h) * jump) * dS_line
+    penalty = beta * stiffness / ufl.avg(h)
+    return kink * (normal_normal(ufl.avg(M), n("+")) - penalty * jump + 0.5 * penalty * kink) * dS_line
 
 
 def coupling_energy(deflection, airy, dx, dS=None, ds=None, sign=-1.0):

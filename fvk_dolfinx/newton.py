@@ -6,16 +6,19 @@ from petsc4py import PETSc
 
 DEFAULT_SNES_OPTIONS = {
     "snes_type": "newtonls",
-    # The full Newton step: backtracking on an indefinite saddle functional gains nothing.
-    "snes_linesearch_type": "basic",
+    # Backtracking on the merit |F|^2 (for which the Newton step is a descent direction even
+    # though Pi is a saddle): reaches buckled states from far-off guesses where the full step
+    # diverges (measured: wedge disclination pi/3 from a 0.5 saddle/cone guess, 5 iterations).
+    "snes_linesearch_type": "bt",
     # Stop at a relative residual drop of 1e-9, or once the Newton update is at round-off
     # relative to the state (the residual's round-off floor grows with the condition number).
     "snes_rtol": 1e-9,
     "snes_atol": 1e-12,
     "snes_stol": 1e-10,
     "snes_max_it": 40,
-    # PETSc's default stops at a residual growth of 1e4, too early for buckling paths.
-    "snes_divergence_tolerance": -1,
+    # PETSc's default stops at a residual growth of 1e4, too early for buckling paths
+    # (PETSc 3.22 reads -1 as "the default", so switch it off with a huge value).
+    "snes_divergence_tolerance": 1e300,
 }
 
 
@@ -78,16 +81,18 @@ def newton_solve(problem, options: dict | None = None, verbose: bool = False,
     for key in settings:
         opts.delValue(prefix + key)
 
-    backup = x.copy()
+    # SNES iterates on its own vector: the problem's callbacks load trial points into the
+    # problem's fields, which must not alias the iterate (the line search would see them move).
+    work, initial = x.copy(), x.copy()
     try:
-        snes.solve(None, x)
+        snes.solve(None, work)
         reason, its = snes.getConvergedReason(), snes.getIterationNumber()
         norm = history[-1] if history else float("nan")
+        (work if reason > 0 else initial).copy(x)
+        problem.residual(x, lam, F)  # leaves the problem's fields at x (solution or initial)
         if reason <= 0:
-            backup.copy(x)
-            problem.residual(x, lam, F)  # restores the problem's fields to the good state
             raise NewtonError(reason, its, norm, history, f"at lam = {lam:g}")
         return its, norm
     finally:
-        for obj in (snes, F, J, backup):
+        for obj in (snes, F, J, work, initial):
             obj.destroy()

@@ -32,7 +32,7 @@ from dolfinx.fem.petsc import (
 )
 
 from fvk_dolfinx import energy
-from fvk_dolfinx.defects import Defect
+from fvk_dolfinx.defects import Defect, FoldLine
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.point_sources import PointSource
 
@@ -318,10 +318,15 @@ class FvKPlate:
         clamped = self._edge_tags(("clamped",))
         ds_clamped = self._ds(clamped) if clamped else None
 
+        # Fold lines change the bending energy itself (the slope jump is prescribed plastic
+        # curvature): count them in it, so that an exact fold reports zero bending energy.
+        folds = [d.energy(self) for d in self.defects if isinstance(d, FoldLine)]
+        others = [d.energy(self) for d in self.defects if not isinstance(d, FoldLine)]
         bending = energy.cip_energy(w - w0 if w0 is not None else w, self.bending_moments,
-                                    D, beta, self._dx, self._dS, ds_clamped)
+                                    D, beta, self._dx, self._dS, ds_clamped) + sum(folds)
         stretching = energy.cip_energy(phi, self.membrane_compliance, 1.0 / E, beta,
                                        self._dx, self._dS, self._ds)
+
         def coupling(f):
             return energy.coupling_energy(f, phi, self._dx, self._dS, self._ds,
                                           sign=COUPLING_FACET_SIGN)
@@ -329,7 +334,7 @@ class FvKPlate:
         Pi = bending - stretching + coupling(w)
         for f in ([w0] if w0 is not None else []) + ([lam * self.psi] if self.psi else []):
             Pi -= coupling(f)
-        Pi += sum(e for d in self.defects if (e := d.energy(self)) is not None)
+        Pi += sum(e for e in others if e is not None)
         self.Pi = Pi
 
         v, du = ufl.TestFunction(self.W), ufl.TrialFunction(self.W)
