@@ -335,3 +335,42 @@ def test_dislocation_loop_slope_jump_converges():
                          pins=CORNERS3)
         errors.append(abs(plate.solve().slope_jump("loop") - 0.002))
     assert errors[0] < 0.03 * 0.002 and errors[1] < errors[0] / 3, errors
+
+
+def test_screw_dislocation_psi_and_stress():
+    """Screw dislocation at the centre of a disc (Gaussian core r_c): psi against its closed
+    form psi(r) = -(b/pi) [ln(R/r) - (E1(r^2/r_c^2) - E1(R^2/r_c^2)) / 2], and the flat-state
+    membrane response against the same problem with the source [psi_ex, psi_ex]/2 given
+    directly as lambda_p = -[psi_ex, psi_ex]/2 (checks the Poisson solve, its sign and the
+    identity -1/2 int cof(Hess Phi) grad psi.grad psi = 1/2 int Phi [psi, psi])."""
+    from scipy.special import exp1
+
+    from fvk_dolfinx.defects import ScrewDislocation
+
+    b, rc, R = 0.05, 0.15, 1.0
+    geo = disc(MPI.COMM_WORLD, radius=R, h=0.1, refine={"o": (0.02, 0.3)},
+               points={"o": (0.0, 0.0), "p0": (0.5, 0.0), "p1": (-0.25, 0.433),
+                       "p2": (-0.25, -0.433)})
+    pins = ["p0", "p1", "p2"]
+    plate = FvKPlate(geo, Material(40, 0.01), [ScrewDislocation("o", b, core_radius=rc)],
+                     pins=pins)
+    r = np.linspace(0.05, 0.9, 12)
+    psi_ex = -(b / np.pi) * (np.log(R / r) - 0.5 * (exp1(r**2 / rc**2) - exp1(R**2 / rc**2)))
+    from fvk_dolfinx.point_sources import PointSource
+
+    psi_h = np.array([PointSource(plate.psi.function_space, np.array([[x, 0.0]]),
+                                  values=np.ones(1)).evaluate(plate.psi) for x in r])
+    # Measured max error 1.4e-5 of max|psi| = 0.034 (0.04 %); 1 % leaves room for meshes.
+    assert np.max(np.abs(psi_h - psi_ex)) < 0.01 * np.max(np.abs(psi_ex)), psi_h - psi_ex
+
+    x = plate.x
+    rr2 = x[0] ** 2 + x[1] ** 2
+    dpsi = (b / np.pi) * (1 - ufl.exp(-rr2 / rc**2)) / rr2  # psi'(r)/r
+    grad_psi = dpsi * ufl.as_vector([x[0], x[1]])
+    hess_psi = ufl.grad(grad_psi)
+    direct = FvKPlate(geo, Material(40, 0.01),
+                      [PlasticDensities(lambda_p=-ufl.det(hess_psi))], pins=pins)
+    e_screw = plate.solve().energies()["stretching"]
+    e_direct = direct.solve().energies()["stretching"]
+    # Measured 1.53605e-5 vs 1.53611e-5 (4e-5 relative); 1e-3 allows the psi error.
+    assert e_screw == pytest.approx(e_direct, rel=1e-3), (e_screw, e_direct)
