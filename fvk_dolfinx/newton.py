@@ -10,11 +10,12 @@ DEFAULT_SNES_OPTIONS = {
     # though Pi is a saddle): reaches buckled states from far-off guesses where the full step
     # diverges (measured: wedge disclination pi/3 from a 0.5 saddle/cone guess, 5 iterations).
     "snes_linesearch_type": "bt",
-    # Stop at a relative residual drop of 1e-9, or once the Newton update is at round-off
-    # relative to the state (the residual's round-off floor grows with the condition number).
-    "snes_rtol": 1e-9,
+    # Stop at a relative residual drop of 1e-8 (P3 and fine meshes have a round-off floor
+    # near 4e-9 after one exact step), or once the Newton update is 1e-8 of the state: the
+    # residual after such a step is at round-off (quadratic convergence).
+    "snes_rtol": 1e-8,
     "snes_atol": 1e-12,
-    "snes_stol": 1e-10,
+    "snes_stol": 1e-8,
     "snes_max_it": 40,
     # PETSc's default stops at a residual growth of 1e4, too early for buckling paths
     # (PETSc 3.22 reads -1 as "the default", so switch it off with a huge value).
