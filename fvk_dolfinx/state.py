@@ -6,9 +6,40 @@ from mpi4py import MPI
 
 import numpy as np
 import ufl
-from dolfinx import fem
+from dolfinx import fem, geometry
 
 from fvk_dolfinx import energy
+
+
+def evaluate(f: fem.Function, points) -> np.ndarray:
+    """Point values of a Function (or a sub-function), the same on every rank (collective).
+
+    Each rank evaluates the points that lie in cells it owns; a point on a partition boundary
+    found by several ranks gets the mean. Returns shape (n,) for scalars, (n, value size)
+    otherwise; raises ValueError for points outside the mesh.
+    """
+    msh = f.function_space.mesh
+    pts = np.zeros((len(np.atleast_2d(points)), 3))
+    given = np.atleast_2d(np.asarray(points, dtype=float))
+    pts[:, : given.shape[1]] = given
+    tdim = msh.topology.dim
+    owned = np.arange(msh.topology.index_map(tdim).size_local, dtype=np.int32)
+    tree = geometry.bb_tree(msh, tdim, entities=owned)
+    cells = geometry.compute_colliding_cells(
+        msh, geometry.compute_collisions_points(tree, pts), pts)
+    size = int(np.prod(f.ufl_shape)) if f.ufl_shape else 1
+    values, counts = np.zeros((len(pts), size)), np.zeros(len(pts))
+    for i in range(len(pts)):
+        links = cells.links(i)
+        if len(links):
+            values[i] = f.eval(pts[i], links[:1]).reshape(-1)
+            counts[i] = 1
+    values = msh.comm.allreduce(values, op=MPI.SUM)
+    counts = msh.comm.allreduce(counts, op=MPI.SUM)
+    if np.any(counts == 0):
+        raise ValueError(f"points outside the mesh: {pts[counts == 0][:, :2].tolist()}")
+    values /= counts[:, None]
+    return values[:, 0] if not f.ufl_shape else values
 
 
 class FvKState:
@@ -92,17 +123,12 @@ class FvKState:
             fem.Constant(self.plate.mesh, 1.0) * measure)))
         return -jump / length
 
-    def evaluate(self, field: str, points) -> np.ndarray:
-        """Values of "deflection" or "airy" at points (n, 2); the same on every rank."""
-        from fvk_dolfinx.point_sources import PointSource
-
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
-        index = {"deflection": 0, "airy": 1}[field]
-        out = []
-        for p in pts:
-            ps = PointSource(self.plate.W.sub(index), p[None, :2], values=np.ones(1))
-            out.append(ps.evaluate(self.u))
-        return np.array(out)
+    def evaluate(self, field, points) -> np.ndarray:
+        """Values of "deflection", "airy" or any Function at points (n, 2); on every rank."""
+        if isinstance(field, str):
+            index = {"deflection": 0, "airy": 1}[field]
+            return evaluate(self.u.sub(index), points)
+        return evaluate(field, points)
 
     def summary(self) -> dict:
         """Numbers for a case summary (JSON-ready)."""
