@@ -191,6 +191,15 @@ def test_reference_shape_is_stress_free():
     err = norm(plate.mesh, (ufl.split(state.u)[0] - w0(plate.x)) ** 2, 4)
     assert err < 1e-10  # measured 3e-12 (w0 ~ 0.1)
     assert state.energies()["stretching"] < 1e-20
+    # Derived fields of the exact state: Hess w0 = [[0.2, 0.03], [0.03, -0.1]] everywhere.
+    H = np.array([[0.2, 0.03], [0.03, -0.1]])
+    D, nu = 0.01, 0.3
+    M = D * ((1 - nu) * H + nu * np.trace(H) * np.eye(2))
+    pts = [(0.3, 0.4), (1.7, 1.1)]
+    assert np.allclose(state.evaluate(state.moments(), pts), M.ravel(), atol=1e-12)
+    assert np.allclose(state.evaluate(state.gaussian_curvature(), pts), np.linalg.det(H),
+                       atol=1e-12)
+    assert np.allclose(state.evaluate(state.stresses(), pts), 0.0, atol=1e-9)
 
 
 @pytest.mark.convergence
