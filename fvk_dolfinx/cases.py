@@ -28,8 +28,9 @@ The schema (every table but ``[geometry]``, ``[material]`` and ``[supports]`` is
     [[defects]]       type = one of DEFECT_TYPES, with its keys (see DEFECT_KEYS)
     [supports]        pins = [point name or [x, y], ...]; edges = { EDGE = "free" |
                       "clamped" | "simply_supported" }
-    [solver]          degree (2), beta, strength (1.0), initial = "search" | "flat" | "bump",
-                      amplitude (0.05), bump_site, bump_width (0.3), search_rounds (3),
+    [solver]          degree (2), beta, strength (1.0), initial = "search" | "flat" | "bump"
+                      | "ramp", amplitude (0.05), bump_site, bump_width (0.3), search_rounds
+                      (3), ramp_steps (8),
                       snes = { option = value }
     [output]          fields (true), pictures (true), format = "vtx" | "xdmf",
                       probe_radius (0.25)
@@ -83,7 +84,7 @@ __all__ = [
 
 BUILDERS = ("paper_plate", "rectangle", "disc", "polygon", "msh")
 EDGE_KINDS = ("free", "clamped", "simply_supported")
-INITIAL = ("search", "flat", "bump")
+INITIAL = ("search", "flat", "bump", "ramp")
 PAPER_CASES = ("centre_point", "line_y1", "lines_x1_y1", "loop")
 PAPER_POINTS = {
     "centre": (1.0, 1.0),
@@ -115,7 +116,7 @@ GEOMETRY_KEYS = {
 MATERIAL_KEYS = ("E", "D", "nu")
 SUPPORT_KEYS = ("pins", "edges")
 SOLVER_KEYS = ("degree", "beta", "strength", "initial", "amplitude", "bump_site", "bump_width",
-               "search_rounds", "snes")
+               "search_rounds", "ramp_steps", "snes")
 OUTPUT_KEYS = ("fields", "pictures", "format", "probe_radius")
 CONTINUATION_KEYS = ("start", "target", "ds", "ds_max", "max_steps", "switch_branch")
 
@@ -777,6 +778,7 @@ def _check_solver(ck: _Checker, data: Any, names: dict | None) -> dict:
         "amplitude": ck.number(data, path, "amplitude", 0.05, low=0.0, low_open=True),
         "bump_width": ck.number(data, path, "bump_width", 0.3, low=0.0, low_open=True),
         "search_rounds": ck.number(data, path, "search_rounds", 3, integer=True, low=0, high=20),
+        "ramp_steps": ck.number(data, path, "ramp_steps", 8, integer=True, low=1, high=200),
         "bump_site": None,
         "snes": {},
     }
@@ -947,25 +949,54 @@ def _deflection_dofs(plate) -> tuple[Any, np.ndarray, int]:
     return V0, np.asarray(dofs), V0.dofmap.index_map.size_local
 
 
-def buckling_modes(plate, state, nev: int = 4) -> list[tuple[float, fem.Function]]:
-    """Eigenpairs of the w-block of the Hessian at ``state``, nearest 0, lowest first.
+class _SchurInverse:
+    """PETSc shell: ``y = (J^{-1})_ww x``, the inverse of the Schur complement of the Phi block
+    (one MUMPS factorisation of the full Hessian J, one solve per product)."""
 
-    The Hessian is a saddle (negative in Phi); its w-block ``J_ww`` (with identity rows on
-    pinned dofs) is what decides the stability of w. The negative eigenvalues are the
-    unstable directions; their eigenvectors are the shapes to leave an unstable state by.
-    SLEPc Krylov-Schur with shift-and-invert at 0 (MUMPS) (collective).
+    def __init__(self, ksp: PETSc.KSP, J: PETSc.Mat, iset: PETSc.IS):
+        self.ksp, self.iset = ksp, iset
+        self.b, self.z = J.createVecRight(), J.createVecRight()
+
+    def mult(self, _mat, x, y):
+        self.b.set(0.0)
+        sub = self.b.getSubVector(self.iset)
+        x.copy(sub)
+        self.b.restoreSubVector(self.iset, sub)
+        self.ksp.solve(self.b, self.z)
+        sub = self.z.getSubVector(self.iset)
+        sub.copy(y)
+        self.z.restoreSubVector(self.iset, sub)
+
+    def free(self):
+        self.b.destroy()
+        self.z.destroy()
+
+
+def buckling_modes(plate, state, nev: int | None = None) -> list[tuple[float, fem.Function]]:
+    """The unstable directions of ``state``: eigenpairs of the Schur complement
+    ``S = J_ww - J_wPhi J_PhiPhi^{-1} J_Phiw`` of the Hessian, lowest first (collective).
+
+    The Hessian is a saddle (negative definite in Phi); by inertia additivity its extra
+    negative eigenvalues (``state.stability``) are those of S, the Hessian of the energy
+    reduced to w. On the flat state ``J_wPhi = 0`` and S is the w-block. S is not formed:
+    SLEPc (Krylov-Schur) works on ``S^{-1} = (J^{-1})_ww``, one MUMPS factorisation of J, whose
+    most negative eigenvalues ``1/mu`` are S's negative eigenvalues ``mu`` (all of them when
+    ``nev`` is the stability count). For a stable state the softest modes (smallest
+    ``mu > 0``) are returned instead.
 
     Args:
         plate: The :class:`~fvk_dolfinx.plate.FvKPlate`.
         state: Its :class:`~fvk_dolfinx.state.FvKState`.
-        nev: How many eigenpairs.
+        nev: How many eigenpairs (default: the number of unstable directions, at least 1).
 
     Returns:
-        ``[(eigenvalue, w as a Function of the deflection space), ...]`` sorted by eigenvalue.
+        ``[(mu, w as a Function of the deflection space), ...]`` sorted by ``mu``.
     """
     from slepc4py import SLEPc
 
     comm = plate.comm
+    k = state.stability
+    nev = max(k, 1) if nev is None else nev
     J = plate.create_jacobian()
     plate.jacobian(state.u.x.petsc_vec, state.lam, J)
     V0, dofs, n0 = _deflection_dofs(plate)
@@ -974,45 +1005,41 @@ def buckling_modes(plate, state, nev: int = 4) -> list[tuple[float, fem.Function
     if np.any(owned >= imap.size_local):
         raise RuntimeError("owned deflection dofs map to ghost dofs of the mixed space")
     iset = PETSc.IS().createGeneral(imap.local_to_global(owned).astype(PETSc.IntType), comm=comm)
-    A = J.createSubMatrix(iset, iset)
-    prefix = plate.options_prefix + "mode_"
-    opts = PETSc.Options()
-    settings = {"st_ksp_type": "preonly", "st_pc_type": "lu",
-                "st_pc_factor_mat_solver_type": "mumps", "eps_tol": 1e-9}
-    for k, v in settings.items():
-        opts[prefix + k] = v
+    ksp = plate._ksp(J, "mode_")  # MUMPS LU under the plate's prefix
+    ctx = _SchurInverse(ksp, J, iset)
+    n_global = iset.getSizes()[1] if hasattr(iset, "getSizes") else comm.allreduce(n0)
+    op = PETSc.Mat().createPython(((n0, n_global), (n0, n_global)), ctx, comm=comm)
+    op.setUp()
     eps = SLEPc.EPS().create(comm)
-    eps.setOptionsPrefix(prefix)
-    eps.setOperators(A)
+    eps.setOptionsPrefix(plate.options_prefix + "mode_")
+    eps.setOperators(op)
     eps.setProblemType(SLEPc.EPS.ProblemType.HEP)
     eps.setDimensions(nev=nev)
-    eps.setWhichEigenpairs(SLEPc.EPS.Which.TARGET_REAL)
-    eps.setTarget(0.0)
-    eps.getST().setType(SLEPc.ST.Type.SINVERT)
+    eps.setWhichEigenpairs(SLEPc.EPS.Which.SMALLEST_REAL if k > 0
+                           else SLEPc.EPS.Which.LARGEST_REAL)
+    eps.setTolerances(tol=1e-8, max_it=500)
     eps.setFromOptions()
     eps.solve()
     out = []
-    x = A.createVecRight()
-    for i in range(eps.getConverged()):
-        value = eps.getEigenpair(i, x).real
+    x = op.createVecRight()
+    for i in range(min(eps.getConverged(), nev)):
+        theta = eps.getEigenpair(i, x).real
         f = fem.Function(V0, name="mode")
         f.x.array[:n0] = x.array_r
         f.x.scatter_forward()
-        out.append((float(value), f))
-    for obj in (x, eps, A, J, iset):
+        out.append((1.0 / theta if theta != 0 else math.inf, f))
+    for obj in (x, eps, op, ksp, J, iset):
         obj.destroy()
-    for k in settings:
-        opts.delValue(prefix + k)
+    ctx.free()
     return sorted(out, key=lambda p: p[0])
 
 
 def buckling_mode(plate, state) -> tuple[float, fem.Function]:
-    """The lowest eigenpair of the w-block of the Hessian at ``state`` (see
+    """The lowest eigenpair of the reduced Hessian (in w) at ``state`` (see
     :func:`buckling_modes`); a negative eigenvalue means ``state`` is unstable along it."""
-    k = state.stability
-    modes = buckling_modes(plate, state, nev=max(2, k + 2))
+    modes = buckling_modes(plate, state)
     if not modes:
-        raise RuntimeError("SLEPc found no eigenpair of the deflection block")
+        raise RuntimeError("SLEPc found no eigenpair of the reduced Hessian")
     return modes[0]
 
 
@@ -1033,26 +1060,35 @@ def _bump(plate, site, width: float):
 
 def find_stable_state(plate, *, initial: str = "search", amplitude: float = 0.05,
                       bump_site: Any = "centre", bump_width: float = 0.3, rounds: int = 3,
-                      snes_options: dict | None = None, exhaustive: bool = False,
-                      log: Callable[[str], None] | None = None):
+                      ramp_steps: int = 8, snes_options: dict | None = None,
+                      exhaustive: bool = False, log: Callable[[str], None] | None = None):
     """Look for a stable equilibrium: Newton from the flat state, then down unstable modes.
 
     1. Newton from ``w = Phi = 0`` (``initial = "flat"`` stops here), or from a Gaussian bump
-       of height ``amplitude`` at ``bump_site`` (``initial = "bump"``).
-    2. While the state found is unstable (``initial = "search"``, at most ``rounds``
-       times): take its unstable eigenmodes of the w-block of the Hessian
-       (:func:`buckling_modes`), perturb the state along each, both signs, by ``amplitude``
-       (max norm), and run Newton; keep the stable result of lowest energy Pi, or else the
-       least unstable of lowest Pi, and go on from it. Unless ``exhaustive``, a round stops
-       at its first stable result; from ``w = 0`` of a problem symmetric under ``w -> -w``
-       (:func:`is_w_symmetric`) only the + sign is tried (the - sign gives the mirror image).
+       of height ``amplitude`` at ``bump_site`` (``initial = "bump"``, then the search).
+    2. The search, while the state is unstable (at most ``rounds`` times): take its unstable
+       eigenmodes of the w-block of the Hessian (:func:`buckling_modes`), perturb the state
+       along each, both signs, by ``amplitude`` (max norm), and run Newton; keep the stable
+       result of lowest energy Pi, or else the least unstable of lowest Pi, and go on from it.
+       Unless ``exhaustive``, a round stops at its first stable result; from ``w = 0`` of a
+       problem symmetric under ``w -> -w`` (:func:`is_w_symmetric`) only the + sign is tried
+       (the - sign gives the mirror image).
+    3. ``initial = "ramp"``: for sources far above their buckling threshold (the paper's
+       disclinations: the flat state has tens of unstable directions, and a small
+       perturbation of it lands on unstable stationary points) the strength goes up in
+       ``ramp_steps`` equal steps to the plate's strength; at each step Newton starts from the
+       previous state; the search runs while the state is still flat and unstable, and once
+       more at the end if the final state is unstable. Close to the threshold the buckling
+       mode is the softest unstable one, and the buckled branch is then followed.
 
     Args:
-        plate: The :class:`~fvk_dolfinx.plate.FvKPlate` (its state is overwritten).
-        initial: "search", "flat" or "bump" (a bump, then the search).
+        plate: The :class:`~fvk_dolfinx.plate.FvKPlate` (its state is overwritten; its
+            strength is restored at the end).
+        initial: "search", "flat", "bump" or "ramp".
         amplitude: Size of the perturbations (a length, like w).
         bump_site, bump_width: Where and how wide the bump is.
-        rounds: Largest number of search rounds.
+        rounds: Largest number of search rounds (per ramp step).
+        ramp_steps: Steps of the ramp.
         snes_options: Overrides of the Newton options.
         exhaustive: Try every mode and sign of a round even after a stable result.
         log: Called with progress lines (on every rank; print on rank 0 only).
@@ -1065,9 +1101,10 @@ def find_stable_state(plate, *, initial: str = "search", amplitude: float = 0.05
 
     log = log or (lambda _m: None)
     info = {"flat_stability": None, "rounds": 0, "newton_solves": 0, "newton_iterations": 0,
-            "failed_solves": 0, "eigenvalues": []}
+            "failed_solves": 0, "eigenvalues": [], "strategy": initial}
     plate.u.x.array[:] = 0.0
     symmetric = is_w_symmetric(plate)
+    target = plate.lam
 
     def attempt(u0: fem.Function | None, perturbation=None):
         info["newton_solves"] += 1
@@ -1081,58 +1118,88 @@ def find_stable_state(plate, *, initial: str = "search", amplitude: float = 0.05
         info["newton_iterations"] += s.iterations
         return s
 
+    def descend(state):
+        for r in range(rounds):
+            if state.stability == 0:
+                break
+            info["rounds"] += 1
+            k = state.stability
+            modes = [m for m in buckling_modes(plate, state, nev=min(k, 3)) if m[0] < 0]
+            info["eigenvalues"].append([m[0] for m in modes])
+            if not modes:
+                log("search: no negative eigenvalue of the reduced Hessian found; stopping")
+                break
+            best = None
+            # From w = 0 of a problem symmetric under w -> -w, +mode and -mode mirror each other.
+            mirrored = symmetric and state.max_abs_deflection() == 0.0
+            for i, (value, shape) in enumerate(modes):
+                for sign in (1.0,) if mirrored else (1.0, -1.0):
+                    s = attempt(_perturbed(plate, state, shape, sign * amplitude))
+                    if s is None:
+                        continue
+                    pi = s.energies()["pi"]
+                    log(f"search round {r + 1}: mode {i} (eigenvalue {value:.3e}) x {sign:+.0f}: "
+                        f"unstable directions {s.stability}, Pi = {pi:.6g}, max|w| = "
+                        f"{s.max_abs_deflection():.4g}")
+                    best = s if best is None else _better(s, best)
+                    if best.stability == 0 and not exhaustive:
+                        break
+                if best is not None and best.stability == 0 and not exhaustive:
+                    break
+            if best is None:
+                log("search: every perturbed Newton solve failed; stopping")
+                break
+            state = _better(best, state) if best.stability >= state.stability else best
+        return state
+
     zero = plate.u.copy()
+    if initial == "ramp":
+        lams = [target * (i + 1) / ramp_steps for i in range(ramp_steps)]
+        plate.lam = lams[0]
     state = attempt(zero)
     if state is None:
+        plate.lam = target
         raise RuntimeError("Newton does not converge from the flat state w = Phi = 0")
     info["flat_stability"] = state.stability
-    log(f"flat start: {state.iterations} Newton iterations, max|w| = "
-        f"{state.max_abs_deflection():.4g}, unstable directions: {state.stability}")
+    log(f"flat start{f' at strength {plate.lam:.4g}' if initial == 'ramp' else ''}: "
+        f"{state.iterations} Newton iterations, max|w| = {state.max_abs_deflection():.4g}, "
+        f"unstable directions: {state.stability}")
     if initial == "bump":
         bumped = attempt(zero, _bump(plate, bump_site, bump_width))
         if bumped is not None:
             log(f"bump start: max|w| = {bumped.max_abs_deflection():.4g}, unstable "
                 f"directions: {bumped.stability}")
             state = _better(bumped, state)
-    if initial == "flat":
-        return state, info
-
-    for r in range(rounds):
-        if state.stability == 0:
-            break
-        info["rounds"] = r + 1
-        k = state.stability
-        modes = [m for m in buckling_modes(plate, state, nev=min(k, 4) + 2) if m[0] < 0][:3]
-        info["eigenvalues"].append([m[0] for m in modes])
-        if not modes:
-            log("search: no negative eigenvalue of the w-block found; stopping")
-            break
-        best = None
-        # From w = 0 of a problem symmetric under w -> -w, +mode and -mode mirror each other.
-        mirrored = symmetric and state.max_abs_deflection() == 0.0
-        for i, (value, shape) in enumerate(modes):
-            for sign in (1.0,) if mirrored else (1.0, -1.0):
-                s = attempt(_perturbed(plate, state, shape, sign * amplitude))
-                if s is None:
-                    continue
-                pi = s.energies()["pi"]
-                log(f"search round {r + 1}: mode {i} (eigenvalue {value:.3e}) x {sign:+.0f}: "
-                    f"unstable directions {s.stability}, Pi = {pi:.6g}, max|w| = "
-                    f"{s.max_abs_deflection():.4g}")
-                best = s if best is None else _better(s, best)
-                if best.stability == 0 and not exhaustive:
-                    break
-            if best is not None and best.stability == 0 and not exhaustive:
+    if initial == "ramp":
+        state = descend(state)
+        for lam in lams[1:]:
+            plate.lam = lam
+            nxt = attempt(state.u)
+            if nxt is None:  # a smaller step from the last good state
+                plate.lam = 0.5 * (lam + state.lam)
+                mid = attempt(state.u)
+                plate.lam = lam
+                nxt = attempt(mid.u) if mid is not None else None
+            if nxt is None:
+                log(f"ramp: Newton fails at strength {lam:.4g}; stopping at {state.lam:.4g}")
                 break
-        if best is None:
-            log("search: every perturbed Newton solve failed; stopping")
-            break
-        state = _better(best, state) if best.stability >= state.stability else best
+            # Search only to leave the flat branch; on a buckled branch, Newton follows it.
+            off_flat = nxt.max_abs_deflection() > 0.0
+            state = descend(nxt) if nxt.stability and not off_flat else nxt
+            log(f"ramp: strength {lam:.4g}: max|w| = {state.max_abs_deflection():.4g}, "
+                f"unstable directions {state.stability}")
+        if state.stability:
+            state = descend(state)
+        if abs(state.lam - target) > 1e-12 * max(1.0, abs(target)):
+            log(f"warning: the ramp stopped at strength {state.lam:.4g} < {target:.4g}")
+    elif initial != "flat":
+        state = descend(state)
     if state.stability != 0:
         log(f"warning: no stable state found; returning one with {state.stability} unstable "
             "directions")
     # Leave the plate holding the returned state (what the summary reads).
     plate.u.x.array[:] = state.u.x.array
+    plate.lam = state.lam
     return state, info
 
 
@@ -1173,7 +1240,8 @@ def state_summary(state, probe_radius: float = 0.25) -> dict:
     ``slope_jumps`` (curve -> mean ``-[[d_n w]]``), ``points`` (name -> w there),
     ``gaussian_curvature_near`` (point name -> mean of det(Hess w) over the disc of radius
     ``probe_radius`` about it), ``w_spread`` (region -> RMS deviation of w from its mean
-    there), ``max_abs_sigma`` and ``rms_sigma`` (per stress component).
+    there), ``curvature_rms`` (region -> RMS of |Hess w| over its cells; folds on facets do not
+    count), ``max_abs_sigma`` and ``rms_sigma`` (per stress component).
     """
     from fvk_dolfinx import energy
     from fvk_dolfinx.io import derived_fields
@@ -1206,7 +1274,7 @@ def state_summary(state, probe_radius: float = 0.25) -> dict:
         area = _integrate(plate, inside, dx)
         if area > 0:
             out["gaussian_curvature_near"][n] = _integrate(plate, inside * K, dx) / area
-    out["w_spread"] = {}
+    out["w_spread"], out["curvature_rms"] = {}, {}
     if geo.cell_tags is not None:
         dxr = ufl.Measure("dx", plate.mesh, subdomain_data=geo.cell_tags)
         for n, tag in geo.regions.items():
@@ -1215,6 +1283,9 @@ def state_summary(state, probe_radius: float = 0.25) -> dict:
                 mean = _integrate(plate, w, dxr(tag)) / area
                 var = _integrate(plate, (w - mean) ** 2, dxr(tag)) / area
                 out["w_spread"][n] = math.sqrt(max(var, 0.0))
+                hess = ufl.grad(ufl.grad(w))
+                curv = _integrate(plate, ufl.inner(hess, hess), dxr(tag)) / area
+                out["curvature_rms"][n] = math.sqrt(max(curv, 0.0))
     fields = derived_fields(state)
     area = _integrate(plate, fem.Constant(plate.mesh, 1.0), dx)
     out["max_abs_sigma"], out["rms_sigma"] = {}, {}
@@ -1290,8 +1361,8 @@ def run_case(case: Case | str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD, *,
     else:
         state, info = find_stable_state(
             plate, initial=s["initial"], amplitude=s["amplitude"], bump_site=s["bump_site"],
-            bump_width=s["bump_width"], rounds=s["search_rounds"], snes_options=s["snes"] or None,
-            log=log)
+            bump_width=s["bump_width"], rounds=s["search_rounds"], ramp_steps=s["ramp_steps"],
+            snes_options=s["snes"] or None, log=log)
     times["solve"] = time.perf_counter() - t
     numbers = state_summary(state, case.output["probe_radius"])
     log(f"state: max|w| = {numbers['max_abs_w']:.5g}, Pi = {numbers['pi']:.6g}, unstable "

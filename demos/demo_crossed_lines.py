@@ -1,0 +1,119 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+# ---
+
+# %% [markdown]
+# # Two crossed dislocation lines: a petal (the paper's Figure "edge3")
+#
+# This demo shows how to
+#
+# * put two in-plane edge dislocation lines on crossing curves of the mesh (X = 1, Y = 1),
+# * solve for the two folds, which meet at the centre, and
+# * measure the slope jumps across both lines and the stresses at the crossing.
+#
+# ## The problem
+#
+# An in-plane edge dislocation line ``L`` with tangent ``t = e_1`` and Burgers vector
+# ``b e_2`` has density ``alpha^{12} = b delta_L`` (the paper's Section "isoldesl"). It acts
+# as a plastic curvature ``Lambda^p = 2b delta_L e_2 (x) e_2``: the second Föppl–von Kármán
+# equation becomes
+#
+# $$ \frac1E \Delta^2\Phi + \frac12[w,w] = 0, \qquad
+#    D\Delta^2 w - [w,\Phi] = 2 D b\, \Delta\delta_L , $$
+#
+# whose solution for one line is the fold ``w = b |y - 1|``, stress free. The paper adds
+# ``alpha^{21} = -b delta_{L'}`` on ``L'``: X = 1 (tangent ``e_2``, Burgers vector ``-b e_1``),
+# the same slope jump ``2b`` across ``L'``; the right-hand side becomes
+# ``2 D b (Delta delta_L + Delta delta_L')``. Each fold alone is stress free; their crossing
+# at the centre is a point of singularity where small stresses concentrate. In the C0 interior
+# penalty method the fold is the prescribed jump ``[[d_n w]] = 2b`` in the facet terms on
+# ``L`` (SPEC §4).
+
+# %%
+import argparse
+import os
+import pathlib
+import time
+
+from mpi4py import MPI
+
+from fvk_dolfinx import cases
+from fvk_dolfinx.defects import DislocationLine
+from fvk_dolfinx.geometry import paper_plate
+from fvk_dolfinx.io import write_fields, write_json
+from fvk_dolfinx.material import Material
+from fvk_dolfinx.plate import FvKPlate
+
+# %% [markdown]
+# ## Parameters (units l, f as in the paper)
+
+# %%
+E = 40.0  # 2D Young's modulus [f/l]
+D = 0.01  # bending modulus [f l]
+nu = 0.3  # Poisson ratio [-]
+b = 0.0005  # Burgers vector length [l]: the paper's 2b = 0.001
+h = 0.1  # mesh size [l]
+pins = ("bottom_left", "bottom_right", "top_left")
+
+parser = argparse.ArgumentParser(description=__doc__)
+parser.add_argument("--h", type=float, default=float(os.environ.get("FVK_DEMO_H", h)))
+parser.add_argument("--output", type=pathlib.Path,
+                    default=pathlib.Path(os.environ.get(
+                        "FVK_DEMO_OUTPUT", pathlib.Path(__file__).parent / "output")) /
+                    "demo_crossed_lines")
+args, _ = parser.parse_known_args()
+h, output = args.h, args.output
+comm = MPI.COMM_WORLD
+t_start = time.perf_counter()
+
+
+def say(*a):
+    if comm.rank == 0:
+        print(*a, flush=True)
+
+
+# %% [markdown]
+# ## Geometry and defects
+# The paper plate "lines_x1_y1" embeds the curves "line_y1" and "line_x1", crossing at the
+# centre.
+
+# %%
+geometry = paper_plate(comm, "lines_x1_y1", h=h)
+lines = [DislocationLine("line_y1", burgers=(0.0, b), tangent=(1.0, 0.0)),
+         DislocationLine("line_x1", burgers=(-b, 0.0), tangent=(0.0, 1.0))]
+plate = FvKPlate(geometry, Material(E, D, nu), lines, pins=pins)
+
+# %% [markdown]
+# ## Solve and measure
+# The folds break the symmetry ``w -> -w``: Newton from ``w = 0`` goes straight to them.
+
+# %%
+state, info = cases.find_stable_state(plate, log=say)
+summary = cases.state_summary(state)
+jumps = summary["slope_jumps"]
+say(f"slope jumps: Y = 1: {jumps['line_y1']:.6g}, X = 1: {jumps['line_x1']:.6g} "
+    f"(2b = {2 * b:g}); w at the centre {summary['points']['centre']:.4g}; max|sigma| = "
+    f"{max(summary['max_abs_sigma'].values()):.3g}; stretching energy "
+    f"{summary['stretching']:.3g}, bending energy {summary['bending']:.3g}")
+
+# %% [markdown]
+# ## Output
+
+# %%
+summary.update(name="demo_crossed_lines", b=b, h=h, ranks=comm.size, search=info,
+               wall_time=time.perf_counter() - t_start)
+write_json(comm, summary, output / "summary.json")
+write_fields(state, output / "edge3")
+try:
+    from fvk_dolfinx import plotting
+
+    plotting.plot_figure(state, output / "edge3.png",
+                         title=f"crossed lines X = 1, Y = 1, 2b = {2 * b:g}")
+except plotting.NoDisplayError as e:
+    say(f"no picture: {e}")
+say(f"wrote {output} in {time.perf_counter() - t_start:.1f} s")

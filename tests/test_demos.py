@@ -1,0 +1,71 @@
+"""The demos run as tests (coarse), in-process so that they work under mpirun as well; their
+summaries are checked against the paper's claims."""
+
+import json
+import os
+import pathlib
+import runpy
+import sys
+
+from mpi4py import MPI
+
+import pytest
+
+DEMOS = pathlib.Path(__file__).resolve().parents[1] / "demos"
+
+
+def run_demo(name: str, output: pathlib.Path, *args: str) -> dict:
+    argv = sys.argv
+    sys.argv = [str(DEMOS / f"{name}.py"), "--output", str(output), *args]
+    try:
+        runpy.run_path(str(DEMOS / f"{name}.py"), run_name="__main__")
+    finally:
+        sys.argv = argv
+    MPI.COMM_WORLD.barrier()
+    return json.loads((output / "summary.json").read_text())
+
+
+def test_demo_edge_dislocation(mpi_tmp_path):
+    """edge1: the flat state is unstable at b = 0.025; the demo reaches a stable buckled state
+    and writes the summary, the fields and the picture (default resolution)."""
+    out = mpi_tmp_path / "edge1"
+    s = run_demo("demo_edge_dislocation", out)
+    assert s["flat_stability"] > 0
+    assert s["stability"] == 0
+    assert s["max_abs_w"] > 0.05
+    assert s["bending"] > 0 and s["stretching"] > 0
+    # stresses concentrate around the defect: the peak is far above the RMS
+    assert max(s["max_abs_sigma"].values()) > 10 * max(s["rms_sigma"].values())
+    assert (out / "edge1.png").stat().st_size > 10_000
+    assert (out / "edge1_w.bp").is_dir() and (out / "edge1_stress.bp").is_dir()
+
+
+def test_demo_dislocation_line(mpi_tmp_path):
+    s = run_demo("demo_dislocation_line", mpi_tmp_path / "edge2", "--h", "0.2")
+    assert s["slope_jumps"]["line_y1"] == pytest.approx(2 * s["b"], rel=1e-6)
+    assert max(s["max_abs_sigma"].values()) < 1e-8
+    assert (mpi_tmp_path / "edge2" / "edge2.png").exists()
+
+
+def test_demo_crossed_lines(mpi_tmp_path):
+    s = run_demo("demo_crossed_lines", mpi_tmp_path / "edge3", "--h", "0.2")
+    for curve in ("line_y1", "line_x1"):
+        assert s["slope_jumps"][curve] == pytest.approx(2 * s["b"], rel=1e-3)
+    assert abs(s["points"]["centre"]) == pytest.approx(s["max_abs_w"], rel=0.05)
+
+
+def test_demo_dislocation_loop(mpi_tmp_path):
+    s = run_demo("demo_dislocation_loop", mpi_tmp_path / "edge4", "--h", "0.2")
+    assert s["slope_jumps"]["loop"] == pytest.approx(2 * s["b"], rel=0.1)
+    assert s["w_spread"]["inside"] < 0.3 * s["w_spread"]["bulk"]
+
+
+@pytest.mark.skipif(os.environ.get("FVK_SLOW_DEMOS") != "1",
+                    reason="22 nonlinear cases; set FVK_SLOW_DEMOS=1 to run")
+def test_demo_disclination_growth(mpi_tmp_path):
+    out = mpi_tmp_path / "discl"
+    s = run_demo("demo_disclination_growth", out, "--h", "0.25", "--figures", "disclgrowth1")
+    assert len(s["cases"]) == 6
+    assert s["cases"]["disclgrowth1_a"]["gaussian_curvature_near"]["centre"] < 0
+    assert s["cases"]["disclgrowth1_b"]["gaussian_curvature_near"]["centre"] > 0
+    assert (out / "disclgrowth1.png").exists()
