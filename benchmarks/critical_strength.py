@@ -108,6 +108,8 @@ def main():
                         help="resolutions (P2, uniform) also done by continuation")
     parser.add_argument("--max-dofs", type=int, default=300_000,
                         help="skip meshes/degrees above this many unknowns")
+    parser.add_argument("--cases", nargs="+", default=["edge1", "disclination"],
+                        choices=["edge1", "disclination"])
     parser.add_argument("--output", default="scratch/critical_strength")
     args = parser.parse_args()
     hs = sorted(args.h, reverse=True)
@@ -116,6 +118,8 @@ def main():
 
     for case, make, signs in (("edge1 (critical b)", edge1, (1,)),
                               ("wedge disclination (critical angle, rad)", disclination, (1, -1))):
+        if make.__name__ not in args.cases:
+            continue
         rows = []
         series: dict[tuple, list] = {}
         for local in (False, True):
