@@ -710,25 +710,39 @@ class Continuation:
         return best[0], best[1], best[2], abs(b - a)
 
     def _locate_bifurcation(self, base, ds: float, count_a: int):
-        """Bisection on s in (0, ds) for the change of the stability count."""
+        """Bisection on s in (0, ds) for the change of the stability count.
+
+        Returns the converged point nearest the change on the changed side, with the bracket
+        width. Near a branch point the bordered corrector may fail to converge: then the
+        bisection stops with the bracket it has (a failed midpoint is never retried).
+        """
         a, b = 0.0, ds
+        best = None  # (step, s, t_lam) on the changed side
         for _ in range(self.settings.max_event_its):
             if b - a <= self.settings.event_tol:
                 break
             m = 0.5 * (a + b)
-            step, tu, _ = self._point_on_step(base, m)
+            step, tu, t_lam = self._point_on_step(base, m)
             if tu is not None:
                 tu.destroy()
             if not step.ok:
                 break
-            count = self.problem.stability(step.u, step.lam)
-            step.u.destroy()
-            a, b = (m, b) if count == count_a else (a, m)
-        s = 0.5 * (a + b)
-        step, tu, t_lam = self._point_on_step(base, s)
-        if tu is not None:
-            tu.destroy()
-        return (step, s, t_lam, b - a) if step.ok else None
+            if self.problem.stability(step.u, step.lam) == count_a:
+                a = m
+                step.u.destroy()
+            else:
+                b = m
+                if best is not None:
+                    best[0].u.destroy()
+                best = (step, m, t_lam)
+        if best is None:  # no midpoint on the changed side converged: the step's own end
+            step, tu, t_lam = self._point_on_step(base, b)
+            if tu is not None:
+                tu.destroy()
+            if not step.ok:
+                return None
+            best = (step, b, t_lam)
+        return best[0], best[1], best[2], b - a
 
     def _kernel(self, u: PETSc.Vec, lam: float, nev: int = 1):
         """Eigenpairs of J(u, lam) nearest 0 by SLEPc shift-and-invert (MUMPS in the ST's KSP).

@@ -285,3 +285,24 @@ def test_killed_run_resumes_to_the_same_end_state(growth, outdir):
     for key, value in reference.points[-1].functionals.items():
         assert resumed.points[-1].functionals[key] == pytest.approx(value, rel=1e-9, abs=1e-14)
     diff.destroy()
+
+
+def test_bifurcation_off_a_symmetric_bent_branch_is_located(outdir):
+    """Theta = +pi/3 (saddle) with Lap P = pi/3: Lap P does not pick the saddle's side, so the
+    bent branch meets a pitchfork (measured at lam = 0.02550, h = 0.2). Near it the bordered
+    corrector fails at some bisection midpoints; the location must still succeed (it used to
+    raise "bifurcation location failed" by retrying the failed midpoint)."""
+    geo = paper_plate(comm, "centre_point", 0.2)
+    plate = FvKPlate(geo, MATERIAL, [WedgeDisclination("centre", math.pi / 3),
+                                     BendingGrowth(math.pi / 3)], pins=CORNERS, strength=0.0)
+    u0 = plate.create_state()
+    u0.set(0.0)
+    cont = Continuation(plate, outdir, "saddle_growth", Settings(ds=0.01, ds_max=0.05),
+                        verbosity=0)
+    result = cont.run(u0, 0.0, lam_target=0.03, max_steps=20)
+    bifurcations = [p for p in result.points if p.kind == "bifurcation"]
+    assert len(bifurcations) == 1
+    assert bifurcations[0].lam == pytest.approx(0.0255, rel=0.02)
+    assert result.points[-1].stability == 1
+    result.destroy()
+    cont.destroy()
