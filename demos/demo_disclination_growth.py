@@ -14,8 +14,10 @@
 #
 # * combine a wedge disclination at the centre with uniform stretching growth ``Lap Q`` and
 #   bending growth ``Lap P``,
-# * reach the buckled shapes of sources far above their buckling threshold (a ramp of the
-#   strength, leaving the flat state along its softest unstable mode),
+# * reach the buckled shapes of sources far above their buckling threshold (Newton from
+#   typical shapes - saddle, cone, cap - with the Airy function at zero, keeping the stable
+#   state of lowest energy; small perturbations of the flat, strongly compressed state lead
+#   Newton to unstable stationary points instead),
 # * compare 22 cases through their summaries, and
 # * lay out the shapes as the paper's two figures, in two contact sheets.
 #
@@ -62,7 +64,7 @@ nu = 0.3  # Poisson ratio [-]
 unit = math.pi / 3  # strength unit of Theta [-], Lap Q [1/l^2] and Lap P [1/l^3]
 h = 0.1  # mesh size [l]
 h_core = 0.05  # mesh size within 0.3 l of the disclination [l]
-ramp_steps = 8  # strength steps from 1/8 to 1
+amplitude = 0.5  # height of the initial shapes [l] (about the expected deflection)
 pins = ("bottom_left", "bottom_right", "top_right", "top_left")  # four corners (the paper)
 
 SINGLE = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
@@ -101,8 +103,8 @@ def caption(s: int, q: int, p: int) -> str:
 
 # %% [markdown]
 # ## One case
-# A plate per case (the mesh is shared); the sources scale with the plate's strength, which
-# `find_stable_state(initial="ramp")` raises to 1 in steps.
+# A plate per case (the mesh is shared); `find_stable_state(initial="shapes")` tries the
+# shapes, then descends along unstable modes if none of them gave a stable state.
 
 # %%
 geometry = paper_plate(comm, "centre_point", h=h, refine={"centre": (h_core, 0.3)})
@@ -117,8 +119,8 @@ def solve_case(s: int, q: int, p: int):
     if p:
         defects.append(BendingGrowth(p * unit))
     plate = FvKPlate(geometry, Material(E, D, nu), defects, pins=pins)
-    state, info = cases.find_stable_state(plate, initial="ramp", ramp_steps=ramp_steps,
-                                          rounds=1)
+    state, info = cases.find_stable_state(plate, initial="shapes", amplitude=amplitude,
+                                          rounds=2)
     return state, info
 
 

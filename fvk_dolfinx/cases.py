@@ -29,7 +29,7 @@ The schema (every table but ``[geometry]``, ``[material]`` and ``[supports]`` is
     [supports]        pins = [point name or [x, y], ...]; edges = { EDGE = "free" |
                       "clamped" | "simply_supported" }
     [solver]          degree (2), beta, strength (1.0), initial = "search" | "flat" | "bump"
-                      | "ramp", amplitude (0.05), bump_site, bump_width (0.3), search_rounds
+                      | "shapes" | "ramp", amplitude (0.05), bump_site, bump_width (0.3), search_rounds
                       (3), ramp_steps (8),
                       snes = { option = value }
     [output]          fields (true), pictures (true), format = "vtx" | "xdmf",
@@ -84,7 +84,7 @@ __all__ = [
 
 BUILDERS = ("paper_plate", "rectangle", "disc", "polygon", "msh")
 EDGE_KINDS = ("free", "clamped", "simply_supported")
-INITIAL = ("search", "flat", "bump", "ramp")
+INITIAL = ("search", "flat", "bump", "shapes", "ramp")
 PAPER_CASES = ("centre_point", "line_y1", "lines_x1_y1", "loop")
 PAPER_POINTS = {
     "centre": (1.0, 1.0),
@@ -1073,7 +1073,13 @@ def find_stable_state(plate, *, initial: str = "search", amplitude: float = 0.05
        Unless ``exhaustive``, a round stops at its first stable result; from ``w = 0`` of a
        problem symmetric under ``w -> -w`` (:func:`is_w_symmetric`) only the + sign is tried
        (the - sign gives the mirror image).
-    3. ``initial = "ramp"``: for sources far above their buckling threshold (the paper's
+    3. ``initial = "shapes"``: Newton from ``Phi = 0`` and a set of typical buckled shapes
+       about ``bump_site`` (saddle, cone, cap, both signs; height ``amplitude``, best about
+       the expected deflection, 0.5 for the paper's disclinations); keep the stable result of
+       lowest Pi, then the search from it if none is stable. Far above threshold this beats
+       small perturbations of the flat state, whose compressed Airy field sends Newton to
+       unstable stationary points (measured: all 22 disclination-growth cases at h = 0.2).
+    4. ``initial = "ramp"``: for sources far above their buckling threshold (the paper's
        disclinations: the flat state has tens of unstable directions, and a small
        perturbation of it lands on unstable stationary points) the strength goes up in
        ``ramp_steps`` equal steps to the plate's strength; at each step Newton starts from the
@@ -1084,7 +1090,7 @@ def find_stable_state(plate, *, initial: str = "search", amplitude: float = 0.05
     Args:
         plate: The :class:`~fvk_dolfinx.plate.FvKPlate` (its state is overwritten; its
             strength is restored at the end).
-        initial: "search", "flat", "bump" or "ramp".
+        initial: "search", "flat", "bump", "shapes" or "ramp".
         amplitude: Size of the perturbations (a length, like w).
         bump_site, bump_width: Where and how wide the bump is.
         rounds: Largest number of search rounds (per ramp step).
@@ -1157,13 +1163,14 @@ def find_stable_state(plate, *, initial: str = "search", amplitude: float = 0.05
         lams = [target * (i + 1) / ramp_steps for i in range(ramp_steps)]
         plate.lam = lams[0]
     state = attempt(zero)
-    if state is None:
+    if state is None and initial != "shapes":
         plate.lam = target
         raise RuntimeError("Newton does not converge from the flat state w = Phi = 0")
-    info["flat_stability"] = state.stability
-    log(f"flat start{f' at strength {plate.lam:.4g}' if initial == 'ramp' else ''}: "
-        f"{state.iterations} Newton iterations, max|w| = {state.max_abs_deflection():.4g}, "
-        f"unstable directions: {state.stability}")
+    if state is not None:
+        info["flat_stability"] = state.stability
+        log(f"flat start{f' at strength {plate.lam:.4g}' if initial == 'ramp' else ''}: "
+            f"{state.iterations} Newton iterations, max|w| = {state.max_abs_deflection():.4g}, "
+            f"unstable directions: {state.stability}")
     if initial == "bump":
         bumped = attempt(zero, _bump(plate, bump_site, bump_width))
         if bumped is not None:
@@ -1192,6 +1199,21 @@ def find_stable_state(plate, *, initial: str = "search", amplitude: float = 0.05
             state = descend(state)
         if abs(state.lam - target) > 1e-12 * max(1.0, abs(target)):
             log(f"warning: the ramp stopped at strength {state.lam:.4g} < {target:.4g}")
+    elif initial == "shapes":
+        for name, shape in _typical_shapes(plate, bump_site).items():
+            if symmetric and name.endswith("-"):
+                continue  # the mirror image of the "+" shape's result
+            s = attempt(zero, shape)
+            if s is None:
+                continue
+            log(f"shape {name}: unstable directions {s.stability}, Pi = {s.energies()['pi']:.6g}, "
+                f"max|w| = {s.max_abs_deflection():.4g}")
+            state = s if state is None else _better(s, state)
+        if state is None:
+            plate.lam = target
+            raise RuntimeError("Newton converges neither from w = Phi = 0 nor from any of the "
+                               "typical shapes; try initial = \"ramp\"")
+        state = descend(state)
     elif initial != "flat":
         state = descend(state)
     if state.stability != 0:
@@ -1201,6 +1223,28 @@ def find_stable_state(plate, *, initial: str = "search", amplitude: float = 0.05
     plate.u.x.array[:] = state.u.x.array
     plate.lam = state.lam
     return state, info
+
+
+def _typical_shapes(plate, site) -> dict:
+    """Saddle, cone and cap about a site, both signs (callables for ``plate.solve``)."""
+    o = plate.site(site)
+    x = plate.mesh.geometry.x
+    radius = plate.comm.allreduce(float(np.max(np.hypot(x[:, 0] - o[0], x[:, 1] - o[1]),
+                                                initial=0.0)), op=MPI.MAX)
+
+    def r(p):
+        return np.hypot(p[0] - o[0], p[1] - o[1])
+
+    base = {
+        "saddle": lambda p: (p[0] - o[0]) ** 2 - (p[1] - o[1]) ** 2,
+        "cone": lambda p: np.sqrt(2.0) * radius - r(p),
+        "cap": lambda p: radius**2 - r(p) ** 2,
+    }
+    shapes = {}
+    for name, f in base.items():
+        shapes[name + "+"] = f
+        shapes[name + "-"] = lambda p, f=f: -f(p)
+    return shapes
 
 
 def is_w_symmetric(plate) -> bool:

@@ -113,7 +113,7 @@ MALFORMED = {
                      'edges = { north = "clamped" }', "supports.edges.north",
                      ["unknown edge 'north'", "bottom, right, top, left"], "edges"),
     "solver_value": ("[supports]", '[solver]\ninitial = "guess"\n\n[supports]',
-                     "solver.initial", ["'guess' is not allowed", "search, flat, bump, ramp"],
+                     "solver.initial", ["'guess' is not allowed", "search, flat, bump, shapes, ramp"],
                      'initial = "guess"'),
     "degree": ("[supports]", "[solver]\ndegree = 1\n\n[supports]", "solver.degree",
                ["must be >= 2"], "degree = 1"),
@@ -243,7 +243,7 @@ def _disclination_state(name: str, comm=MPI.COMM_WORLD):
     case = cases.load_case(CASES / f"{name}.toml").with_h(H_DISCL)
     geo = cases.build_geometry(case, comm)
     plate = cases.build_plate(case, geo)
-    state, info = cases.find_stable_state(plate, initial="ramp", ramp_steps=8, rounds=1)
+    state, info = cases.find_stable_state(plate, initial="shapes", amplitude=0.5, rounds=1)
     return plate, state, cases.state_summary(state)
 
 
@@ -251,8 +251,22 @@ def _disclination_state(name: str, comm=MPI.COMM_WORLD):
 def discl():
     """The few disclination-growth cases the claims need, solved once per module."""
     return {n: _disclination_state(n) for n in
-            ("disclgrowth1_a", "disclgrowth1_b", "disclgrowth1_e", "disclgrowth2_a",
-             "disclgrowth2_b")}
+            ("disclgrowth1_a", "disclgrowth1_b", "disclgrowth1_c", "disclgrowth1_d",
+             "disclgrowth1_e", "disclgrowth2_a", "disclgrowth2_b")}
+
+
+def test_found_states_are_stable(discl):
+    for name, (_plate, state, _summary) in discl.items():
+        assert state.stability == 0, name
+
+
+def test_stretching_growth_gives_gaussian_curvature_minus_lap_q(discl):
+    """Paper: Lap Q = +-pi/3 alone gives surfaces of Gaussian curvature about -Lap Q (up to
+    stretching and the boundary). Measured near the centre at h = 0.2: -1.024 and +1.056 for
+    -+1.047; asserted within 10 %."""
+    for name, lap_q in (("disclgrowth1_c", math.pi / 3), ("disclgrowth1_d", -math.pi / 3)):
+        k = discl[name][2]["gaussian_curvature_near"]["centre"]
+        assert k == pytest.approx(-lap_q, rel=0.1), (name, k)
 
 
 def test_theta_positive_saddle_negative_cone(discl):
@@ -296,11 +310,9 @@ def test_bending_growth_fixes_the_sign_of_w(discl):
     assert summary["points"]["centre"] < 0
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "the stable-state search does not reach stable states for the disclination cases with "
-    "the current core (every buckled state keeps 2-9 unstable directions at h = 0.2; see the "
-    "report): the coupled shapes found are not the paper's minima"))
 def test_same_sign_growth_enhances_opposite_screens(discl):
+    """Measured (h = 0.2): max|w| 0.667 (same sign) > 0.457 (Theta alone); curvature near the
+    centre -5.99 (same), -4.82 (alone), -3.13 (opposite)."""
     alone = discl["disclgrowth1_a"][2]
     same = discl["disclgrowth2_a"][2]  # s = 1, Lap Q = +pi/3
     opposite = discl["disclgrowth2_b"][2]  # s = 1, Lap Q = -pi/3
