@@ -124,6 +124,10 @@ class FvKPlate:
         for d in defects:
             if not isinstance(d, Defect):
                 raise TypeError(f"unknown defect {d!r}: use the classes of fvk_dolfinx.defects")
+        if geometry.mesh.geometry.cmap.degree != 1:
+            raise ValueError(f"a mesh of geometric order {geometry.mesh.geometry.cmap.degree} "
+                             "is not supported: the interior penalty (CellDiameter) and the "
+                             "point sources need affine triangles; build with order=1")
         self.geometry = geometry
         self.mesh = geometry.mesh
         self.comm = self.mesh.comm
