@@ -163,8 +163,9 @@ def main():
             extrap = ""
             if len(v_list) >= 3 and orders[-1] not in ("", "-"):
                 p = float(orders[-1])
-                extrap = (f", Richardson limit {v_list[-1] + (v_list[-1] - v_list[-2]) /
-                                                ((h_list[-2] / h_list[-1]) ** p - 1):.6f}")
+                limit = v_list[-1] + (v_list[-1] - v_list[-2]) / (
+                    (h_list[-2] / h_list[-1]) ** p - 1)
+                extrap = f", Richardson limit {limit:.6f}"
             say(f"  {'local' if local else 'uniform'} P{degree} s={s:+d}: "
                 + ", ".join(f"{v:.6f}" + (f" (p={o})" if o else "")
                             for v, o in zip(v_list, orders)) + extrap)

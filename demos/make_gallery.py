@@ -30,7 +30,8 @@ ENTRIES = [
      "the free plate into a stable equilibrium; the stresses concentrate around the defect.",
      lambda s: f"flat state: {s['flat_stability']} unstable directions; buckled: max|w| = "
                f"{s['max_abs_w']:.4g}, unstable directions {s['stability']}; "
-               f"max|sigma| / RMS = {max(s['max_abs_sigma'].values()) / max(s['rms_sigma'].values()):.0f}"),
+               f"max|sigma| / RMS = "
+               f"{max(s['max_abs_sigma'].values()) / max(s['rms_sigma'].values()):.0f}"),
     ("demo_dislocation_line", "edge2.png", "edge2",
      "A dislocation line on Y = 1 folds the plate with slope jump 2b, independent of E and D; "
      "the stresses are negligible.",

@@ -29,8 +29,8 @@ The schema (every table but ``[geometry]``, ``[material]`` and ``[supports]`` is
     [supports]        pins = [point name or [x, y], ...]; edges = { EDGE = "free" |
                       "clamped" | "simply_supported" }
     [solver]          degree (2), beta, strength (1.0), initial = "search" | "flat" | "bump"
-                      | "shapes" | "ramp", amplitude (0.05), bump_site, bump_width (0.3), search_rounds
-                      (3), ramp_steps (8),
+                      | "shapes" | "ramp", amplitude (0.05), bump_site, bump_width (0.3),
+                      search_rounds (3), ramp_steps (8),
                       snes = { option = value }
     [output]          fields (true), pictures (true), format = "vtx" | "xdmf",
                       probe_radius (0.25)
@@ -698,7 +698,8 @@ def _check_defects(ck: _Checker, data: Any, names: dict | None) -> list[dict]:
             p = path + (key,)
             if key not in d:
                 if required:
-                    ck.fail(p, f"missing; a {kind} needs {', '.join(x for x, (_, r) in spec.items() if r)}")
+                    needed = ", ".join(x for x, (_, r) in spec.items() if r)
+                    ck.fail(p, f"missing; a {kind} needs {needed}")
                 continue
             if k in ("site", "curve", "closed_curve", "region"):
                 item[key] = _check_name(ck, d[key], p, k, names)
@@ -1347,7 +1348,7 @@ def _owned_w(state) -> np.ndarray:
     return state.u.x.array[dofs[:n0]]
 
 
-# --- running ---------------------------------------------------------------------------------------
+# --- running ----------------------------------------------------------------------------------
 
 
 class _Progress:

@@ -65,7 +65,8 @@ def _finite(name: str, value: float, owner: str) -> float:
 def _vector(name: str, value, owner: str) -> tuple[float, float]:
     arr = np.asarray(value, dtype=float).ravel()
     if arr.shape != (2,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{owner}: {name} = {value!r} is not allowed; it must be a finite 2-vector")
+        raise ValueError(f"{owner}: {name} = {value!r} is not allowed; it must be a finite "
+                         "2-vector")
     return float(arr[0]), float(arr[1])
 
 
@@ -132,7 +133,8 @@ class DisclinationDensity(Defect):
 class EdgeDislocation(Defect):
     """Edge dislocation, line normal to the sheet, Burgers vector ``burgers = b m`` at a site.
 
-    ``J^a = b m^a delta_o``; energy term ``<2 e_ab J^a_,b, Phi> = -2b (m1 d_2 Phi - m2 d_1 Phi)(o)``.
+    ``J^a = b m^a delta_o``; energy term
+    ``<2 e_ab J^a_,b, Phi> = -2b (m1 d_2 Phi - m2 d_1 Phi)(o)``.
     The paper's first example has ``burgers = (b, 0)``.
     """
 
@@ -167,7 +169,7 @@ class FoldLine(Defect):
 
 
 class DislocationLine(FoldLine):
-    """In-plane edge dislocation line ``alpha = delta_L t (x) b`` (Burgers vector b in-plane, b ⊥ t).
+    """In-plane edge dislocation line ``alpha = delta_L t (x) b`` (Burgers vector b ⊥ t, in-plane).
 
     The paper's ``alpha12 = b delta_L`` on Y = 1 is ``tangent = (1, 0), burgers = (0, b)``; its
     ``alpha21 = -b delta_L'`` on X = 1 is ``tangent = (0, 1), burgers = (-b, 0)``. Either gives a
@@ -224,7 +226,8 @@ class BendingGrowth(Defect):
 
     def energy(self, plate):
         g = _field(self.laplacian, plate)
-        return plate.strength * plate.D * (1 + plate.nu) * g * plate.deflection * plate.dx(self.region)
+        w = plate.deflection
+        return plate.strength * plate.D * (1 + plate.nu) * g * w * plate.dx(self.region)
 
 
 @dataclass(frozen=True)

@@ -104,7 +104,8 @@ def fold_energy(deflection, operator, stiffness, beta, kink, dS_line):
     M = operator(deflection)
     jump = slope_jump(deflection, n)
     penalty = beta * stiffness / ufl.avg(h)
-    return kink * (normal_normal(ufl.avg(M), n("+")) - penalty * jump + 0.5 * penalty * kink) * dS_line
+    M_nn = normal_normal(ufl.avg(M), n("+"))
+    return kink * (M_nn - penalty * jump + 0.5 * penalty * kink) * dS_line
 
 
 def coupling_energy(deflection, airy, dx, dS=None, ds=None, sign=-1.0):
@@ -125,7 +126,8 @@ def coupling_energy(deflection, airy, dx, dS=None, ds=None, sign=-1.0):
         dt_w = ufl.dot(ufl.grad(deflection)("+"), t("+"))
         energy += sign * 0.5 * slope_jump(airy, n) * dt_w**2 * dS
     if ds is not None:
-        energy += sign * 0.5 * ufl.dot(ufl.grad(airy), n) * ufl.dot(ufl.grad(deflection), t) ** 2 * ds
+        dt_w = ufl.dot(ufl.grad(deflection), t)
+        energy += sign * 0.5 * ufl.dot(ufl.grad(airy), n) * dt_w**2 * ds
     return energy
 
 

@@ -25,6 +25,7 @@ import math
 import os
 import pathlib
 import shutil
+import uuid
 from collections.abc import Callable
 from typing import Any
 
@@ -49,7 +50,7 @@ FORMATS = ("vtx", "xdmf")
 
 def _temporary_name(comm: MPI.Comm, path: pathlib.Path) -> pathlib.Path:
     """A temporary sibling of ``path``, the same on every rank."""
-    token = comm.bcast(f"{os.getpid()}-{np.random.randint(1 << 30)}" if comm.rank == 0 else None,
+    token = comm.bcast(f"{os.getpid()}-{uuid.uuid4().hex[:12]}" if comm.rank == 0 else None,
                        root=0)
     return path.with_name(f".{path.name}.tmp-{token}")
 

@@ -496,7 +496,7 @@ class FvKPlate:
     # --- solving ------------------------------------------------------------------------------
     def solve(self, initial=None, *, perturbation=None, amplitude: float = 1e-2,
               snes_options: dict | None = None, verbose: bool = False):
-        """Newton (PETSc SNES) from an initial state; returns a :class:`~fvk_dolfinx.state.FvKState`.
+        """Newton (PETSc SNES) from an initial state; returns an :class:`FvKState`.
 
         Args:
             initial: a previous FvKState, a Function of the mixed space, or None (the current

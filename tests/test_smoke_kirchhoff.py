@@ -28,7 +28,8 @@ def value_at(u, x):
     msh = u.function_space.mesh
     tree = geometry.bb_tree(msh, msh.topology.dim)
     pts = np.array([x], dtype=np.float64)
-    cells = geometry.compute_colliding_cells(msh, geometry.compute_collisions_points(tree, pts), pts)
+    candidates = geometry.compute_collisions_points(tree, pts)
+    cells = geometry.compute_colliding_cells(msh, candidates, pts)
     local = cells.links(0)
     owned = local[local < msh.topology.index_map(msh.topology.dim).size_local]
     val = u.eval(pts, owned[:1])[0] if len(owned) else 0.0
