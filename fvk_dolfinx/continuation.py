@@ -86,6 +86,12 @@ class ContinuationProblem(Protocol):
             solvers live under OPTIONS_PREFIX + "cont_".
         inner(x, y) -> float: the state inner product used in the arclength norm (default:
             x.y / global size).
+        petsc_options (dict): the linear solver of J (default MUMPS LU); `Settings.solver_options`
+            override it.
+        stability_from_inertia(negative, zero, positive) -> int: the stability count from the
+            inertia of J. With it, and a MUMPS LDL^T solver with ICNTL(24) = ICNTL(13) = 1, the
+            count at a new point comes from the factor of its tangent solve (one factorisation
+            fewer per step); `stability` is still called where no such factor is at hand.
     """
 
     comm: MPI.Comm
@@ -130,6 +136,11 @@ class ContinuationProblem(Protocol):
 # ------------------------------------------------------------------------------------------------
 # Helpers the problems can share
 # ------------------------------------------------------------------------------------------------
+# Options of a MUMPS LDL^T factorisation whose inertia is reliable (SPEC §5, MumpsInertia).
+_INERTIA = {"pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps",
+            "mat_mumps_icntl_24": "1", "mat_mumps_icntl_13": "1"}
+
+
 def _push_options(prefix: str, options: dict[str, Any]) -> None:
     """Put options into the PETSc database under prefix (None means a flag without value)."""
     db = PETSc.Options(prefix)
@@ -563,17 +574,37 @@ class Continuation:
 
     # -- linear algebra --------------------------------------------------------------------------
     def _make_ksp(self) -> PETSc.KSP:
-        defaults = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
-        _push_options(self._prefix, defaults | self.settings.solver_options)
+        # The problem's own linear solver when it names one (a plate: MUMPS LDL^T), else LU.
+        defaults = dict(getattr(self.problem, "petsc_options", None) or
+                        {"ksp_type": "preonly", "pc_type": "lu",
+                         "pc_factor_mat_solver_type": "mumps"})  # fmt: skip
+        options = defaults | self.settings.solver_options
+        _push_options(self._prefix, options)
         ksp = PETSc.KSP().create(self.comm)
         ksp.setOptionsPrefix(self._prefix)
         ksp.setFromOptions()
+        # A problem that turns an inertia into its stability count gets it from the factor of
+        # the tangent solve at each new point (the same J), not from a factorisation of its own.
+        self._inertia_ok = hasattr(self.problem, "stability_from_inertia") and all(
+            str(options.get(k, "")) == v for k, v in _INERTIA.items())
+        self._factored_at = None
         return ksp
 
     def _factor(self, u: PETSc.Vec, lam: float) -> None:
         self.problem.jacobian(u, lam, self._J)
         self._ksp.setOperators(self._J)
         self._ksp.setUp()
+        self._factored_at = (u, u.stateGet(), lam)
+
+    def _stability(self, u: PETSc.Vec, lam: float) -> int | None:
+        """The problem's stability count at a converged (u, lam), from the current factor of J
+        when it is an LDL^T factor at that very point, else from the problem."""
+        at = self._factored_at
+        if (self._inertia_ok and at is not None and at[0] is u and u.handle != 0
+                and at[1:] == (u.stateGet(), lam)):
+            inertia = self._ksp.getPC().getFactorMatrix().getInertia()
+            return self.problem.stability_from_inertia(*(int(n) for n in inertia))
+        return self.problem.stability(u, lam)
 
     def _solve(self, b: PETSc.Vec, x: PETSc.Vec) -> bool:
         self._ksp.solve(b, x)
@@ -727,7 +758,7 @@ class Continuation:
                 tu.destroy()
             if not step.ok:
                 break
-            if self.problem.stability(step.u, step.lam) == count_a:
+            if self._stability(step.u, step.lam) == count_a:
                 a = m
                 step.u.destroy()
             else:
@@ -759,6 +790,7 @@ class Continuation:
             "st_pc_factor_mat_solver_type": "mumps",
         }
         _push_options(prefix, defaults | self.settings.eps_options)
+        self._factored_at = None  # J is reassembled below, its factor left behind
         self.problem.jacobian(u, lam, self._J)
         eps = SLEPc.EPS().create(self.comm)
         eps.setOptionsPrefix(prefix)
@@ -902,7 +934,7 @@ class Continuation:
             u, lam, tu, tlam = start.u.copy(), start.lam, start.tangent_u.copy(), start.tangent_lam
             its, ds = 0, start.ds or self.settings.ds
             skip = start.skip_first_bifurcation
-        stab = self.problem.stability(u, lam)
+        stab = self._stability(u, lam)
         self._record(self._make_point(0, "start", u, lam, 0.0, its, 0.0, stab,
                                       tangent_lam=tlam), points)  # fmt: skip
         state = {"step": 0, "ds": ds, "rows": len(points), "n_special": 0, "arclength": 0.0,
@@ -1050,7 +1082,7 @@ class Continuation:
             and lam0 != lam_target
             and (lam0 - lam_target) * (step.lam - lam_target) <= 0
         )
-        stab = self.problem.stability(step.u, step.lam)
+        stab = self._stability(step.u, step.lam)
         events = []
         fold = base[3] * t_lam < 0
         if fold:
@@ -1067,7 +1099,7 @@ class Continuation:
         if landed is not None:
             l_step, l_tu, l_tlam = landed
             l_ds = math.sqrt(self._dist2(l_step.u, base[0]) + (l_step.lam - lam0) ** 2)
-            stab = self.problem.stability(l_step.u, l_step.lam)
+            stab = self._stability(l_step.u, l_step.lam)
             state["arclength"] += l_ds
             self._record(self._make_point(state["step"], "target", l_step.u, l_step.lam, l_ds,
                                           l_step.its, state["arclength"], stab,
@@ -1127,7 +1159,7 @@ class Continuation:
             s,
             b_step.its,
             state["arclength"] + s,
-            self.problem.stability(b_step.u, b_step.lam),
+            self._stability(b_step.u, b_step.lam),
             tangent_lam=t_lam,
             eigenvalue=value,
             bracket=width,

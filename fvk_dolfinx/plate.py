@@ -39,6 +39,23 @@ from fvk_dolfinx.point_sources import PointSource
 EDGE_KINDS = ("free", "clamped", "simply_supported")
 FIELDS = {"deflection": 0, "airy": 1}
 COUPLING_FACET_SIGN = -1.0  # see energy.coupling_energy
+# J is symmetric (a Hessian): MUMPS LDL^T (Cholesky, symmetric indefinite) factors it in about
+# 0.4 x the time of LU (docs/PERFORMANCE.md), and with null-pivot detection (ICNTL 24) and the
+# root node without ScaLAPACK (ICNTL 13) the same factor gives the inertia for the stability
+# count (SPEC §5), so Newton's factorisation and the stability count share one KSP.
+DEFAULT_LINEAR_SOLVER = {
+    "ksp_type": "preonly",
+    "pc_type": "cholesky",
+    "pc_factor_mat_solver_type": "mumps",
+    "mat_mumps_icntl_24": 1,
+    "mat_mumps_icntl_13": 1,
+}
+INERTIA_OPTIONS = DEFAULT_LINEAR_SOLVER
+
+
+def _gives_inertia(options: dict) -> bool:
+    """Whether a KSP with these options factors by MUMPS LDL^T with a reliable inertia."""
+    return all(str(options.get(k, "")) == str(v) for k, v in INERTIA_OPTIONS.items())
 
 
 def _global_sum(comm, value):
@@ -136,11 +153,7 @@ class FvKPlate:
         self.degree = int(degree)
         self.beta = float(beta)
         self.options_prefix = options_prefix
-        self.petsc_options = {
-            "ksp_type": "preonly",
-            "pc_type": "lu",
-            "pc_factor_mat_solver_type": "mumps",
-        } | dict(petsc_options or {})
+        self.petsc_options = DEFAULT_LINEAR_SOLVER | dict(petsc_options or {})
         self.edge_kinds = self._check_edges(edges or {})
 
         msh = self.mesh
@@ -163,6 +176,8 @@ class FvKPlate:
         self._dS = ufl.Measure("dS", msh, subdomain_data=geometry.facet_tags)
         self._ds = ufl.Measure("ds", msh, subdomain_data=geometry.facet_tags)
 
+        self._newton = None  # fvk_dolfinx.newton.NewtonWorkspace, made at the first solve
+        self._inertia_ksp = None  # only for linear solvers that give no inertia
         self.psi = self._solve_psi()
         self.bcs, self._n_free_airy = self._boundary_conditions(pins)
         self._build_forms()
@@ -467,19 +482,46 @@ class FvKPlate:
     def stability(self, x: PETSc.Vec | None = None, lam: float | None = None) -> int:
         """Number of unstable directions: #negative eigenvalues of J minus #free Phi dofs.
 
-        MUMPS LDL^T inertia (SPEC §5); 0 means stable.
+        MUMPS LDL^T inertia (SPEC §5); 0 means stable. The matrix is Newton's, and so is the
+        factorisation (with the default linear solver): only the numeric factorisation is
+        redone, MUMPS's analysis is kept.
         """
-        J = self.create_jacobian()
+        from fvk_dolfinx.newton import DEFAULT_SNES_OPTIONS, workspace
+
+        ws = workspace(self)
         self.jacobian(x if x is not None else self.u.x.petsc_vec,
-                      lam if lam is not None else self.lam, J)
-        options = {"ksp_type": "preonly", "pc_type": "cholesky",
-                   "pc_factor_mat_solver_type": "mumps",
-                   "mat_mumps_icntl_24": 1, "mat_mumps_icntl_13": 1}
-        ksp = self._ksp(J, "inertia_", options)
-        negative, _, _ = ksp.getPC().getFactorMatrix().getInertia()
-        ksp.destroy()
-        J.destroy()
+                      lam if lam is not None else self.lam, ws.J)
+        if ws.snes is None:
+            ws.snes_for(self.options_prefix, DEFAULT_SNES_OPTIONS | dict(self.petsc_options))
+        if _gives_inertia(ws.settings):
+            ksp = ws.snes.getKSP()
+        else:
+            if getattr(self, "_inertia_ksp", None) is None:
+                self._inertia_ksp = self._ksp(ws.J, "inertia_", INERTIA_OPTIONS)
+            ksp = self._inertia_ksp
+        negative = self.inertia_of(ksp, ws.J)[0]
         return int(negative) - self._n_free_airy
+
+    @staticmethod
+    def inertia_of(ksp: PETSc.KSP, J: PETSc.Mat) -> tuple[int, int, int]:
+        """(negative, zero, positive) of J from a MUMPS LDL^T KSP (refactored numerically)."""
+        ksp.setOperators(J)
+        ksp.setUp()
+        return tuple(int(n) for n in ksp.getPC().getFactorMatrix().getInertia())
+
+    def stability_from_inertia(self, negative: int, zero: int, positive: int) -> int:
+        """The stability count from the inertia of this plate's J (for a solver that has it)."""
+        return int(negative) - self._n_free_airy
+
+    def destroy(self) -> None:
+        """Free the PETSc objects kept between solves (SNES, matrix, factors)."""
+        ws = getattr(self, "_newton", None)
+        if ws is not None:
+            ws.destroy()
+            self._newton = None
+        if getattr(self, "_inertia_ksp", None) is not None:
+            self._inertia_ksp.destroy()
+            self._inertia_ksp = None
 
     def write_state(self, x: PETSc.Vec, lam: float, path: str) -> None:
         """Write (x, lam) atomically (PETSc binary; read back with the same number of ranks)."""
