@@ -35,6 +35,7 @@ import tempfile
 import time
 
 CASES = ("edge", "discl")
+REPEAT_MAX_UNKNOWNS = 300_000  # larger sizes: one Newton solve (time)
 
 
 def _args(argv=None):
@@ -46,8 +47,9 @@ def _args(argv=None):
     p.add_argument("--cont-h", default="0.06,0.015",
                    help="mesh sizes with a continuation run (subset of --h, or empty)")
     p.add_argument("--cont-steps", type=int, default=3)
-    p.add_argument("--repeat", type=int, default=1,
-                   help="Newton solves per size (the best one is reported)")
+    p.add_argument("--repeat", type=int, default=3,
+                   help="Newton solves per size, the fastest reported (one above "
+                        f"{REPEAT_MAX_UNKNOWNS} unknowns)")
     p.add_argument("--no-compile", action="store_true",
                    help="skip the form-compilation probes (they run serially)")
     p.add_argument("--compile-probe", choices=CASES, help=argparse.SUPPRESS)
@@ -195,7 +197,24 @@ def _perturbation(case):
     return lambda x: (x[0] - 1) * (x[1] - 1), 0.1
 
 
-def _maxrss_mb():
+def _reset_peak_rss():
+    """Reset this process's peak RSS (Linux: VmHWM), so that each size reports its own peak."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        pass
+
+
+def _peak_rss_mb():
+    """Peak RSS since the last reset (VmHWM), else the process's lifetime peak (getrusage)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -206,6 +225,10 @@ def newton_run(comm, case, h, solver_options, repeat):
     from petsc4py import PETSc
 
     row = {"case": case, "h": h, "ranks": comm.size}
+    import gc
+
+    gc.collect()  # the previous size's plate and PETSc objects
+    _reset_peak_rss()
     t0 = time.perf_counter()
     geo = _geometry(comm, h)
     row["mesh_s"] = time.perf_counter() - t0
@@ -224,19 +247,20 @@ def newton_run(comm, case, h, solver_options, repeat):
     perturbation, amplitude = _perturbation(case)
 
     best = None
-    for _ in range(repeat):
+    for _ in range(repeat if row["unknowns"] <= REPEAT_MAX_UNKNOWNS else 1):
         comm.barrier()
         TIMERS.reset()
         ev0 = _events()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         state = plate.solve(flat, perturbation=perturbation, amplitude=amplitude)
-        total = time.perf_counter() - t0
+        total, cpu = time.perf_counter() - t0, time.process_time() - c0
         ev = _event_delta(ev0, _events())
-        sample = (total, dict(TIMERS.time), dict(TIMERS.calls), ev, state)
+        sample = (total, dict(TIMERS.time), dict(TIMERS.calls), ev, state, cpu)
         if best is None or total < best[0]:
             best = sample
-    total, times, calls, ev, state = best
+    total, times, calls, ev, state, cpu = best
     its = max(state.iterations, 1)
+    row["cpu_per_it_s"] = cpu / its  # CPU time of this rank: wall / cpu shows the load's share
     row["newton_its"] = state.iterations
     row["residual_evals"] = calls.get("residual", 0)
     row["newton_s"] = total
@@ -296,7 +320,7 @@ def newton_run(comm, case, h, solver_options, repeat):
     for obj in (ksp, J, b, x):
         obj.destroy()
 
-    mem = comm.gather(_maxrss_mb(), root=0)
+    mem = comm.gather(_peak_rss_mb(), root=0)
     row["peak_rss_mb_max_rank"] = max(mem) if comm.rank == 0 else 0.0
     row["peak_rss_mb_sum"] = sum(mem) if comm.rank == 0 else 0.0
     # Times are per rank; report the slowest rank's.
@@ -401,7 +425,7 @@ def continuation_run(comm, case, h, plate, state, steps, out):
 NEWTON_COLUMNS = [
     ("case", "case", "{}"), ("ranks", "np", "{}"), ("h", "h", "{:g}"),
     ("unknowns", "unknowns", "{:d}"), ("newton_its", "its", "{}"),
-    ("per_it_s", "s/it", "{:.3f}"), ("residual_per_it_s", "resid", "{:.3f}"),
+    ("per_it_s", "s/it", "{:.3f}"), ("cpu_per_it_s", "cpu s/it", "{:.3f}"), ("residual_per_it_s", "resid", "{:.3f}"),
     ("points_per_it_s", "points", "{:.1e}"), ("jacobian_per_it_s", "jac", "{:.3f}"),
     ("analysis_per_it_s", "analysis", "{:.3f}"), ("factor_per_it_s", "factor", "{:.3f}"),
     ("solve_per_it_s", "solve", "{:.3f}"), ("other_per_it_s", "other", "{:.3f}"),
@@ -522,6 +546,8 @@ def main(argv=None):
                         f"{r['lu_factorisations']}, LDLt {r['cholesky_factorisations']}, "
                         f"analyses {r['analyses']}")
                 cont_rows += rows
+            if hasattr(plate, "destroy"):
+                plate.destroy()  # the kept SNES, matrix and factors (collective)
             del plate, state
             if comm.rank == 0:
                 _write(newton_rows, NEWTON_COLUMNS, out, f"newton_scaling_{np_tag}")
