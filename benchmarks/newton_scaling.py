@@ -361,7 +361,9 @@ def continuation_run(comm, case, h, plate, state, steps, out):
     """A few pseudo-arclength steps from the converged state; per-step times and counts."""
     from fvk_dolfinx.continuation import Continuation, Settings
 
-    settings = Settings(ds=0.05, ds_max=0.05, ds_min=1e-4)
+    # atol: the engine's default 1e-10 is below the round-off floor of |F| for the
+    # disclination at 2.6e5 unknowns (measured 1.75e-10 after Newton), 1e-9 is not.
+    settings = Settings(ds=0.05, ds_max=0.05, ds_min=1e-4, atol=1e-9)
     outdir = pathlib.Path(out) / f"cont_{case}_{h}_np{comm.size}"
     cont = Continuation(plate, outdir, name="bench", settings=settings, verbosity=0)
 
@@ -425,12 +427,14 @@ def continuation_run(comm, case, h, plate, state, steps, out):
 NEWTON_COLUMNS = [
     ("case", "case", "{}"), ("ranks", "np", "{}"), ("h", "h", "{:g}"),
     ("unknowns", "unknowns", "{:d}"), ("newton_its", "its", "{}"),
-    ("per_it_s", "s/it", "{:.3f}"), ("cpu_per_it_s", "cpu s/it", "{:.3f}"), ("residual_per_it_s", "resid", "{:.3f}"),
+    ("per_it_s", "s/it", "{:.3f}"), ("cpu_per_it_s", "cpu s/it", "{:.3f}"),
+    ("residual_per_it_s", "resid", "{:.3f}"),
     ("points_per_it_s", "points", "{:.1e}"), ("jacobian_per_it_s", "jac", "{:.3f}"),
     ("analysis_per_it_s", "analysis", "{:.3f}"), ("factor_per_it_s", "factor", "{:.3f}"),
     ("solve_per_it_s", "solve", "{:.3f}"), ("other_per_it_s", "other", "{:.3f}"),
     ("ref_factor_full_s", "ref fact", "{:.3f}"), ("ref_solve_s", "ref solve", "{:.3f}"),
-    ("ratio_it_vs_ref", "it/ref", "{:.2f}"), ("factor_gflop", "GFlop", "{:.2f}"), ("stability_s", "stab s", "{:.3f}"),
+    ("ratio_it_vs_ref", "it/ref", "{:.2f}"), ("factor_gflop", "GFlop", "{:.2f}"),
+    ("stability_s", "stab s", "{:.3f}"),
     ("forms_s", "forms s", "{:.2f}"), ("peak_rss_mb_max_rank", "MB/rank", "{:.0f}"),
 ]
 CONT_COLUMNS = [
