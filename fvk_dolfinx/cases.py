@@ -1006,7 +1006,7 @@ def buckling_modes(plate, state, nev: int | None = None) -> list[tuple[float, fe
     if np.any(owned >= imap.size_local):
         raise RuntimeError("owned deflection dofs map to ghost dofs of the mixed space")
     iset = PETSc.IS().createGeneral(imap.local_to_global(owned).astype(PETSc.IntType), comm=comm)
-    ksp = plate._ksp(J, "mode_")  # MUMPS LU under the plate's prefix
+    ksp = plate._ksp(J, "mode_")  # the plate's MUMPS factorisation (LDL^T), solves only
     ctx = _SchurInverse(ksp, J, iset)
     n_global = iset.getSizes()[1] if hasattr(iset, "getSizes") else comm.allreduce(n0)
     op = PETSc.Mat().createPython(((n0, n_global), (n0, n_global)), ctx, comm=comm)

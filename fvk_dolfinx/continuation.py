@@ -86,7 +86,7 @@ class ContinuationProblem(Protocol):
             solvers live under OPTIONS_PREFIX + "cont_".
         inner(x, y) -> float: the state inner product used in the arclength norm (default:
             x.y / global size).
-        petsc_options (dict): the linear solver of J (default MUMPS LU); `Settings.solver_options`
+        petsc_options (dict): the linear solver of J (default: the plate's MUMPS options); `Settings.solver_options`
             override it.
         stability_from_inertia(negative, zero, positive) -> int: the stability count from the
             inertia of J. With it, and a MUMPS LDL^T solver with ICNTL(24) = ICNTL(13) = 1, the
@@ -263,7 +263,7 @@ class Settings:
     grow: float = 1.5
     fast_its: int = 3
     max_its: int = 10
-    atol: float = 1e-10
+    atol: float = 1e-9  # the round-off floor of |F| reaches 1.75e-10 at 2.6e5 unknowns
     rtol: float = 1e-10
     max_angle: float = 0.5
     state_weight: float = 1.0

@@ -110,7 +110,7 @@ class FvKPlate:
             depend on it beyond discretisation error.
         strength: the load parameter lam that multiplies every source.
         petsc_options: options of the linear solves (Newton, stability), under
-            ``options_prefix``; defaults: MUMPS LU.
+            ``options_prefix``; default: MUMPS LDL^T (it also gives the inertia).
         options_prefix: PETSc options prefix, the same on all ranks.
     """
 

@@ -9,12 +9,19 @@ import pytest
 
 
 def pytest_collection_modifyitems(config, items):
-    """Tests marked `serial` run on one rank only; under mpirun they are skipped, visibly."""
+    """Tests marked `serial` run on one rank only; under mpirun they are skipped, visibly.
+
+    Mesh-convergence studies (`convergence`) also run in the serial pass only: the 2-rank pass
+    checks parallel results against serial ones, not rates again.
+    """
     if MPI.COMM_WORLD.size > 1:
         skip = pytest.mark.skip(reason="serial test (runs in the serial pass)")
+        skip_rate = pytest.mark.skip(reason="convergence study (runs in the serial pass)")
         for item in items:
             if "serial" in item.keywords:
                 item.add_marker(skip)
+            elif "convergence" in item.keywords:
+                item.add_marker(skip_rate)
 
 
 @pytest.fixture
