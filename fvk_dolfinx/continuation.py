@@ -86,8 +86,8 @@ class ContinuationProblem(Protocol):
             solvers live under OPTIONS_PREFIX + "cont_".
         inner(x, y) -> float: the state inner product used in the arclength norm (default:
             x.y / global size).
-        petsc_options (dict): the linear solver of J (default: the plate's MUMPS options); `Settings.solver_options`
-            override it.
+        petsc_options (dict): the linear solver of J (default: the plate's MUMPS options);
+            `Settings.solver_options` override it.
         stability_from_inertia(negative, zero, positive) -> int: the stability count from the
             inertia of J. With it, and a MUMPS LDL^T solver with ICNTL(24) = ICNTL(13) = 1, the
             count at a new point comes from the factor of its tangent solve (one factorisation
