@@ -1075,8 +1075,9 @@ def find_stable_state(plate, *, initial: str = "search", amplitude: float = 0.05
        problem symmetric under ``w -> -w`` (:func:`is_w_symmetric`) only the + sign is tried
        (the - sign gives the mirror image).
     3. ``initial = "shapes"``: Newton from ``Phi = 0`` and a set of typical buckled shapes
-       about ``bump_site`` (saddle, cone, cap, both signs; height ``amplitude``, best about
-       the expected deflection, 0.5 for the paper's disclinations); keep the stable result of
+       about ``bump_site`` (saddle, cone, cap, cone with a saddle far field, both signs;
+       height ``amplitude``, best about the expected deflection, 0.5 for the paper's
+       disclinations); keep the stable result of
        lowest Pi, then the search from it if none is stable. Far above threshold this beats
        small perturbations of the flat state, whose compressed Airy field sends Newton to
        unstable stationary points (measured: all 22 disclination-growth cases at h = 0.2).
@@ -1227,7 +1228,7 @@ def find_stable_state(plate, *, initial: str = "search", amplitude: float = 0.05
 
 
 def _typical_shapes(plate, site) -> dict:
-    """Saddle, cone and cap about a site, both signs (callables for ``plate.solve``)."""
+    """Saddle, cone, cap and cone with a saddle far field about a site, both signs."""
     o = plate.site(site)
     x = plate.mesh.geometry.x
     radius = plate.comm.allreduce(float(np.max(np.hypot(x[:, 0] - o[0], x[:, 1] - o[1]),
@@ -1236,10 +1237,19 @@ def _typical_shapes(plate, site) -> dict:
     def r(p):
         return np.hypot(p[0] - o[0], p[1] - o[1])
 
+    def saddle(p):
+        return (p[0] - o[0]) ** 2 - (p[1] - o[1]) ** 2
+
+    def cone(p):
+        return np.sqrt(2.0) * radius - r(p)
+
     base = {
-        "saddle": lambda p: (p[0] - o[0]) ** 2 - (p[1] - o[1]) ** 2,
-        "cone": lambda p: np.sqrt(2.0) * radius - r(p),
+        "saddle": saddle,
+        "cone": cone,
         "cap": lambda p: radius**2 - r(p) ** 2,
+        # A cone at the core with a saddle far field: a positive disclination screened by
+        # Lap Q > 0 (disclgrowth2_i) is stable only there (measured at h = 0.2).
+        "cone-saddle": lambda p: cone(p) + 0.5 * saddle(p),
     }
     shapes = {}
     for name, f in base.items():

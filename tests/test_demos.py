@@ -62,9 +62,8 @@ def test_demo_dislocation_loop(mpi_tmp_path):
 @pytest.mark.serial
 def test_demo_disclination_growth(mpi_tmp_path):
     """All 22 cases of the paper's disclination-growth study at a coarse h = 0.25: the contact
-    sheets are written, the saddle/cone signs hold, and the search reaches stable states (at
-    h = 0.2 all but disclgrowth2_i, s = -1 with Lap Q = +pi/3, which keeps 1 unstable
-    direction; asserted: at least 20 of 22). Serial pass only (22 nonlinear searches): the
+    sheets are written, the saddle/cone signs hold, and the search reaches a stable state in
+    every case (measured: 22 of 22 at h = 0.25, 77 s). Serial pass only (22 nonlinear searches): the
     2-rank pass runs the main demo, and the plate tests compare 2-rank and serial states."""
     out = mpi_tmp_path / "discl"
     s = run_demo("demo_disclination_growth", out, "--h", "0.25")
@@ -72,5 +71,5 @@ def test_demo_disclination_growth(mpi_tmp_path):
     assert s["cases"]["disclgrowth1_a"]["gaussian_curvature_near"]["centre"] < 0
     assert s["cases"]["disclgrowth1_b"]["gaussian_curvature_near"]["centre"] > 0
     stable = [name for name, c in s["cases"].items() if c["stability"] == 0]
-    assert len(stable) >= 20, sorted(set(s["cases"]) - set(stable))
+    assert len(stable) == 22, sorted(set(s["cases"]) - set(stable))
     assert (out / "disclgrowth1.png").exists() and (out / "disclgrowth2.png").exists()
