@@ -28,8 +28,9 @@
 #    D\Delta^2 w - [w,\Phi] = 0, $$
 #
 # with free edges (``Phi = d_n Phi = 0``, no moment, no shear force). ``w = 0`` solves it for
-# every ``b``; above a critical ``b`` (the paper: about 0.02) that flat state is unstable and
-# the plate buckles. In the mixed functional ``Pi(w, Phi)`` the dislocation is the term
+# every ``b``; above a critical ``b`` (the paper: "around 0.02"; measured here: 0.01464,
+# mesh-converged, see docs/CONTINUATION.md) that flat state is unstable and the plate buckles.
+# In the mixed functional ``Pi(w, Phi)`` the dislocation is the term
 # ``-2b d_2 Phi(o)``; the Hessian is a saddle (negative in ``Phi``), and the number of
 # unstable directions of ``w`` is its count of negative eigenvalues minus the number of free
 # ``Phi`` dofs (MUMPS LDL^T inertia).

@@ -26,7 +26,8 @@ GALLERY = ROOT / "docs" / "GALLERY.md"
 # demo, picture, paper figure, the paper's claim, how to read the summary
 ENTRIES = [
     ("demo_edge_dislocation", "edge1.png", "edge1",
-     "An edge dislocation at the centre (b = 0.025, above the critical b of about 0.02) buckles "
+     "An edge dislocation at the centre (b = 0.025, above the critical b of about 0.02; measured "
+     "here 0.01464, docs/CONTINUATION.md) buckles "
      "the free plate into a stable equilibrium; the stresses concentrate around the defect.",
      lambda s: f"flat state: {s['flat_stability']} unstable directions; buckled: max|w| = "
                f"{s['max_abs_w']:.4g}, unstable directions {s['stability']}; "
