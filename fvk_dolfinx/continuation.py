@@ -708,6 +708,13 @@ class Continuation:
         t_u, t_lam = self._tangent(step.u, step.lam, tu, tlam)
         return step, t_u, t_lam
 
+    def _point_and_t_lam(self, base, s: float):
+        """:meth:`_point_on_step` without the tangent vector (only its lam component)."""
+        step, tu, t_lam = self._point_on_step(base, s)
+        if tu is not None:
+            tu.destroy()
+        return step, t_lam
+
     # -- events ----------------------------------------------------------------------------------
     def _locate_fold(self, base, ds: float, g_b: float):
         """Illinois iteration on s in (0, ds) for t_lam(s) = 0. Returns (step, s, t_lam, width)."""
@@ -716,14 +723,10 @@ class Continuation:
         best = None
         for _ in range(s_cfg.max_event_its):
             s = b - gb * (b - a) / (gb - ga)
-            step, tu, g = self._point_on_step(base, s)
-            if tu is not None:
-                tu.destroy()
+            step, g = self._point_and_t_lam(base, s)
             if not step.ok:  # fall back to bisection where the secant lands badly
                 s = 0.5 * (a + b)
-                step, tu, g = self._point_on_step(base, s)
-                if tu is not None:
-                    tu.destroy()
+                step, g = self._point_and_t_lam(base, s)
                 if not step.ok:
                     break
             if best is not None:
@@ -753,9 +756,7 @@ class Continuation:
             if b - a <= self.settings.event_tol:
                 break
             m = 0.5 * (a + b)
-            step, tu, t_lam = self._point_on_step(base, m)
-            if tu is not None:
-                tu.destroy()
+            step, t_lam = self._point_and_t_lam(base, m)
             if not step.ok:
                 break
             if self._stability(step.u, step.lam) == count_a:
@@ -767,9 +768,7 @@ class Continuation:
                     best[0].u.destroy()
                 best = (step, m, t_lam)
         if best is None:  # no midpoint on the changed side converged: the step's own end
-            step, tu, t_lam = self._point_on_step(base, b)
-            if tu is not None:
-                tu.destroy()
+            step, t_lam = self._point_and_t_lam(base, b)
             if not step.ok:
                 return None
             best = (step, b, t_lam)

@@ -10,7 +10,6 @@ every source at once.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Sequence
 from typing import Any
 
@@ -566,10 +565,3 @@ class FvKPlate:
         iterations, residual = newton_solve(self, snes_options, verbose)
         return FvKState(self, self.u.copy(), self.lam, iterations, residual)
 
-
-def corners(geometry) -> list[np.ndarray]:
-    """The corner vertices of a rectangular geometry's bounding box (for pins)."""
-    x = geometry.mesh.geometry.x
-    lo = geometry.mesh.comm.allreduce(x[:, :2].min(axis=0), op=MPI.MIN)
-    hi = geometry.mesh.comm.allreduce(x[:, :2].max(axis=0), op=MPI.MAX)
-    return [np.array([a, b]) for a, b in itertools.product((lo[0], hi[0]), (lo[1], hi[1]))]
