@@ -39,10 +39,8 @@
 # (+,+), (-,-), (+,-), (-,+)`` (in units of pi/3).
 
 # %%
-import argparse
 import math
 import os
-import pathlib
 import time
 
 from mpi4py import MPI
@@ -50,7 +48,7 @@ from mpi4py import MPI
 from fvk_dolfinx import cases
 from fvk_dolfinx.defects import BendingGrowth, StretchingGrowth, WedgeDisclination
 from fvk_dolfinx.geometry import paper_plate
-from fvk_dolfinx.io import write_json
+from fvk_dolfinx.io import demo_parser, rank0_print, write_json
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
 
@@ -72,15 +70,10 @@ COUPLED = [(s, q, p) for s in (1, -1)
            for q, p in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1))]
 FIGURES = {"disclgrowth1": SINGLE, "disclgrowth2": COUPLED}
 
-parser = argparse.ArgumentParser(description=__doc__)
-parser.add_argument("--h", type=float, default=float(os.environ.get("FVK_DEMO_H", h)))
+parser = demo_parser(__file__, h, __doc__)
 parser.add_argument("--figures", default=os.environ.get("FVK_DEMO_FIGURES",
                                                         "disclgrowth1,disclgrowth2"),
                     help="comma-separated: disclgrowth1, disclgrowth2")
-parser.add_argument("--output", type=pathlib.Path,
-                    default=pathlib.Path(os.environ.get(
-                        "FVK_DEMO_OUTPUT", pathlib.Path(__file__).parent / "output")) /
-                    "demo_disclination_growth")
 args, _ = parser.parse_known_args()
 h, output = args.h, args.output
 h_core = min(h_core, h)
@@ -88,10 +81,7 @@ figures = [f.strip() for f in args.figures.split(",") if f.strip()]
 comm = MPI.COMM_WORLD
 t_start = time.perf_counter()
 
-
-def say(*a):
-    if comm.rank == 0:
-        print(*a, flush=True)
+say = rank0_print(comm)
 
 
 def caption(s: int, q: int, p: int) -> str:

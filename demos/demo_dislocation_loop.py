@@ -33,9 +33,6 @@
 # the crossed lines).
 
 # %%
-import argparse
-import os
-import pathlib
 import time
 
 from mpi4py import MPI
@@ -43,7 +40,7 @@ from mpi4py import MPI
 from fvk_dolfinx import cases
 from fvk_dolfinx.defects import DislocationLoop
 from fvk_dolfinx.geometry import paper_plate
-from fvk_dolfinx.io import write_fields, write_json
+from fvk_dolfinx.io import demo_parser, rank0_print, write_fields, write_json
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
 
@@ -58,21 +55,13 @@ b = 0.0005  # Burgers vector length [l]: the paper's 2b = 0.001
 h = 0.1  # mesh size [l]
 pins = ("bottom_left", "bottom_right", "top_left")
 
-parser = argparse.ArgumentParser(description=__doc__)
-parser.add_argument("--h", type=float, default=float(os.environ.get("FVK_DEMO_H", h)))
-parser.add_argument("--output", type=pathlib.Path,
-                    default=pathlib.Path(os.environ.get(
-                        "FVK_DEMO_OUTPUT", pathlib.Path(__file__).parent / "output")) /
-                    "demo_dislocation_loop")
+parser = demo_parser(__file__, h, __doc__)
 args, _ = parser.parse_known_args()
 h, output = args.h, args.output
 comm = MPI.COMM_WORLD
 t_start = time.perf_counter()
 
-
-def say(*a):
-    if comm.rank == 0:
-        print(*a, flush=True)
+say = rank0_print(comm)
 
 
 # %% [markdown]

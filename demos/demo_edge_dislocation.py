@@ -36,9 +36,6 @@
 # ``Phi`` dofs (MUMPS LDL^T inertia).
 
 # %%
-import argparse
-import os
-import pathlib
 import time
 
 from mpi4py import MPI
@@ -46,7 +43,7 @@ from mpi4py import MPI
 from fvk_dolfinx import cases
 from fvk_dolfinx.defects import EdgeDislocation
 from fvk_dolfinx.geometry import paper_plate
-from fvk_dolfinx.io import write_fields, write_json
+from fvk_dolfinx.io import demo_parser, rank0_print, write_fields, write_json
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
 
@@ -64,23 +61,14 @@ h_core = 0.03  # mesh size within 0.3 l of the dislocation [l]
 amplitude = 0.05  # size of the perturbations along the buckling modes [l]
 pins = ("bottom_left", "bottom_right", "top_left")  # three corners, as in the paper
 
-parser = argparse.ArgumentParser(description=__doc__)
-parser.add_argument("--h", type=float, default=float(os.environ.get("FVK_DEMO_H", h)),
-                    help="mesh size (env FVK_DEMO_H)")
-parser.add_argument("--output", type=pathlib.Path,
-                    default=pathlib.Path(os.environ.get(
-                        "FVK_DEMO_OUTPUT", pathlib.Path(__file__).parent / "output")) /
-                    "demo_edge_dislocation", help="output folder")
+parser = demo_parser(__file__, h, __doc__)
 args, _ = parser.parse_known_args()
 h, output = args.h, args.output
 h_core = min(h_core, h)
 comm = MPI.COMM_WORLD
 t_start = time.perf_counter()
 
-
-def say(*a):
-    if comm.rank == 0:
-        print(*a, flush=True)
+say = rank0_print(comm)
 
 
 # %% [markdown]

@@ -20,6 +20,7 @@ Example::
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -244,3 +245,31 @@ def write_fields(state, stem: str | os.PathLike, fmt: str = "vtx") -> list[pathl
                 xdmf.write_function(f, 0.0)
 
     return [atomic_write(comm, stem.with_suffix(".xdmf"), write, siblings=(".h5",))]
+
+
+def demo_parser(demo_file: str, h: float, description: str | None = None
+                ) -> argparse.ArgumentParser:
+    """The demos' command line: ``--h`` (env FVK_DEMO_H) and ``--output`` (env FVK_DEMO_OUTPUT,
+    a root folder; default ``output/`` beside the demo), the folder being ``<root>/<demo name>``.
+
+    Add arguments to the parser as a demo needs; parse with ``parse_known_args()`` (so that
+    the demo also runs under tools that pass their own arguments).
+    """
+    demo = pathlib.Path(demo_file)
+    root = pathlib.Path(os.environ.get("FVK_DEMO_OUTPUT", demo.parent / "output"))
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--h", type=float, default=float(os.environ.get("FVK_DEMO_H", h)),
+                        help="mesh size (env FVK_DEMO_H)")
+    parser.add_argument("--output", type=pathlib.Path, default=root / demo.stem,
+                        help="output folder")
+    return parser
+
+
+def rank0_print(comm: MPI.Comm) -> Callable[..., None]:
+    """A ``print`` that prints on rank 0 only (flushed)."""
+
+    def say(*args):
+        if comm.rank == 0:
+            print(*args, flush=True)
+
+    return say
