@@ -7,21 +7,25 @@
 # %% [markdown]
 # # The gallery: the demos' pictures next to the paper's claims
 #
-# This script writes `docs/GALLERY.md`: one entry per picture the demos make (paths under
-# `demos/output/`, never committed), the paper's claim next to it and the numbers measured
-# in the demo's `summary.json` when it has been run. `--run` runs the demos first
-# (serially, default resolution; the disclination study takes a while).
+# The documentation site's gallery page (`docs/conf.py` calls :func:`gallery_page` on the
+# demo cache `docs/_demo_output/` when the site is built): one entry per picture the demos
+# make, the paper's claim next to it and the numbers measured in the demo's `summary.json`.
+#
+# As a script it writes the same page (Markdown) for the outputs of your own demo runs:
+# `python3 demos/make_gallery.py [--run] [--output demos/output] [--page GALLERY.md]`;
+# `--run` runs the demos first (serially, default resolution; the disclination study takes a
+# while).
 
 # %%
 import argparse
 import json
+import os
 import pathlib
 import subprocess
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 OUTPUT = ROOT / "demos" / "output"
-GALLERY = ROOT / "docs" / "GALLERY.md"
 
 # demo, picture, paper figure, the paper's claim, how to read the summary
 ENTRIES = [
@@ -64,34 +68,71 @@ ENTRIES = [
                          for k, v in s["cases"].items() if k.startswith("disclgrowth2"))),
 ]
 
+
 # %%
-parser = argparse.ArgumentParser(description=__doc__)
-parser.add_argument("--run", action="store_true", help="run the demos first")
-args, _ = parser.parse_known_args()
+def measured_text(entry, summary: dict) -> str:
+    """The measured numbers of one gallery entry, read from its demo's summary."""
+    try:
+        return entry[4](summary)
+    except (KeyError, TypeError, ValueError) as e:
+        return f"(summary.json could not be read: {type(e).__name__} {e})"
 
-if args.run:
-    for demo in dict.fromkeys(e[0] for e in ENTRIES):
-        print(f"running {demo}", flush=True)
-        subprocess.run([sys.executable, str(ROOT / "demos" / f"{demo}.py")], check=True)
 
-lines = ["# Gallery", "",
-         "Made by `python3 demos/make_gallery.py` (add `--run` to run the demos first). The "
-         "pictures are outputs of the demos, under `demos/output/` (not committed); the numbers "
-         "are read from each demo's `summary.json`.", ""]
-for demo, png, figure, claim, measured in ENTRIES:
-    path = OUTPUT / demo / png
-    summary = OUTPUT / demo / "summary.json"
-    lines += [f"## {figure}: `{demo}.py`", "", f"**The paper:** {claim}", ""]
-    if summary.exists():
-        try:
-            lines += [f"**Measured** (h = {json.loads(summary.read_text()).get('h')}): "
-                      f"{measured(json.loads(summary.read_text()))}", ""]
-        except (KeyError, TypeError, ValueError) as e:
-            lines += [f"(summary.json could not be read: {e})", ""]
+def gallery_page(output: pathlib.Path, image_prefix: str, demo_link: str | None = None) -> str:
+    """The gallery as Markdown.
+
+    Args:
+        output: The root folder of the demo outputs (``<output>/<demo>/summary.json``, PNGs).
+        image_prefix: How the page reaches ``output`` (a relative URL).
+        demo_link: A link pattern for the demo's page, with ``{demo}``; None: no link.
+    """
+    lines = ["# Gallery", "",
+             "The pictures the demos make, next to the paper's claims; the numbers are read "
+             "from each demo's `summary.json` (h is the mesh size of the run).", ""]
+    for entry in ENTRIES:
+        demo, png, figure, claim = entry[:4]
+        summary = output / demo / "summary.json"
+        title = f"[`{demo}.py`]({demo_link.format(demo=demo)})" if demo_link else f"`{demo}.py`"
+        lines += [f"## {figure}: {title}", "", f"**The paper:** {claim}", ""]
+        if summary.exists():
+            data = json.loads(summary.read_text())
+            lines += [f"**Measured** (h = {data.get('h')}): {measured_text(entry, data)}", ""]
+        else:
+            lines += [f"(not run yet: `python3 demos/{demo}.py`)", ""]
+        if (output / demo / png).exists():
+            lines += [f"![{figure}]({image_prefix}/{demo}/{png})", ""]
+    known = {e[0] for e in ENTRIES}
+    others = sorted(d.name for d in output.glob("demo_*")
+                    if d.is_dir() and d.name not in known and any(d.glob("*.png")))
+    if others:
+        lines += ["## Other demos", ""]
+    for demo in others:
+        title = f"[`{demo}.py`]({demo_link.format(demo=demo)})" if demo_link else f"`{demo}.py`"
+        lines += [f"### {title}", ""]
+        lines += [f"![{png.stem}]({image_prefix}/{demo}/{png.name})" + "\n"
+                  for png in sorted((output / demo).glob("*.png"))]
+    return "\n".join(lines)
+
+
+# %%
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description="the demos' gallery page (Markdown)")
+    parser.add_argument("--run", action="store_true", help="run the demos first")
+    parser.add_argument("--output", type=pathlib.Path, default=OUTPUT,
+                        help="root folder of the demo outputs")
+    parser.add_argument("--page", type=pathlib.Path, default=None,
+                        help="write the page here (default: print it)")
+    args, _ = parser.parse_known_args()
+    if args.run:
+        for demo in dict.fromkeys(e[0] for e in ENTRIES):
+            print(f"running {demo}", flush=True)
+            subprocess.run([sys.executable, str(ROOT / "demos" / f"{demo}.py"),
+                            "--output", str(args.output / demo)], check=True)
+    page = args.page
+    prefix = os.path.relpath(args.output, page.parent if page else pathlib.Path.cwd())
+    text = gallery_page(args.output, pathlib.Path(prefix).as_posix())
+    if page:
+        page.write_text(text)
+        print(f"wrote {page}")
     else:
-        lines += [f"(not run yet: `python3 demos/{demo}.py`)", ""]
-    rel = path.relative_to(ROOT)
-    lines += [f"![{figure}](../{rel})", ""]
-GALLERY.parent.mkdir(parents=True, exist_ok=True)
-GALLERY.write_text("\n".join(lines))
-print(f"wrote {GALLERY}")
+        print(text)

@@ -2,6 +2,8 @@
 
 from importlib.metadata import PackageNotFoundError, version
 
+from fvk_dolfinx import compat  # noqa: F401  (first: refuses an unsupported DOLFINx at once)
+from fvk_dolfinx.adaptivity import adapt, refine_geometry
 from fvk_dolfinx.defects import (
     BendingGrowth,
     DisclinationDensity,
@@ -15,7 +17,10 @@ from fvk_dolfinx.defects import (
     StretchingGrowth,
     TwistDisclination,
     WedgeDisclination,
+    core_refinement,
 )
+from fvk_dolfinx.equilibria import deflated_continuation, find_stable_state
+from fvk_dolfinx.forces import defect_forces, relax_defects
 from fvk_dolfinx.geometry import (
     Circle,
     Geometry,
@@ -29,8 +34,8 @@ from fvk_dolfinx.geometry import (
 )
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.newton import NewtonError
-from fvk_dolfinx.plate import FvKPlate
-from fvk_dolfinx.state import FvKState
+from fvk_dolfinx.plate import FvKPlate, SolveWarning
+from fvk_dolfinx.state import FvKState, Profile
 
 try:
     __version__ = version("fvk_dolfinx")
@@ -52,16 +57,25 @@ __all__ = [
     "NewtonError",
     "PlasticDensities",
     "Polyline",
+    "Profile",
     "ReferenceShape",
     "ScrewDislocation",
     "Segment",
+    "SolveWarning",
     "StretchingGrowth",
     "TwistDisclination",
     "WedgeDisclination",
     "__version__",
+    "adapt",
+    "core_refinement",
+    "defect_forces",
+    "deflated_continuation",
     "disc",
+    "find_stable_state",
     "from_gmsh",
     "paper_plate",
     "polygon",
     "rectangle",
+    "refine_geometry",
+    "relax_defects",
 ]

@@ -30,8 +30,9 @@ same direction as a continuation start at the critical point.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -44,6 +45,7 @@ __all__ = [
     "FlatStateError",
     "buckled_state",
     "critical_strength",
+    "fix_mode_sign",
     "flat_state",
     "mode_start",
 ]
@@ -60,7 +62,7 @@ class BucklingResult:
     Attributes:
         lam: the critical strength of the requested sign nearest 0 (``strengths[0]``).
         mode: its buckling mode, a Function of the deflection space, ``max |w| = 1`` with the
-            largest-magnitude value positive.
+            largest-magnitude value positive (sign rule: :func:`fix_mode_sign`).
         strengths: the critical strengths found, nearest 0 first (all of one sign).
         modes: their modes (normalised as ``mode``).
         airy: the flat Airy function at unit strength, ``Phi_1`` (Function of the Airy space).
@@ -170,22 +172,39 @@ def flat_state(plate, lam: float | None = None):
     round-off. Raises FlatStateError if there is no flat state (see :func:`critical_strength`).
 
     Returns:
-        A :class:`~fvk_dolfinx.state.FvKState` (the plate's own state is set to it too).
+        A :class:`~fvk_dolfinx.state.FvKState`. The plate's own state ``u`` and strength
+        ``lam`` are left as they were (the next Newton start does not change).
     """
     from fvk_dolfinx.state import FvKState
 
     lam = plate.lam if lam is None else float(lam)
-    x = _flat_unit(plate)
-    x.scale(lam)
-    x.copy(plate.u.x.petsc_vec)
-    plate.u.x.scatter_forward()
-    plate.lam = lam
-    x.destroy()
-    F = plate.create_residual()
-    plate.residual(plate.u.x.petsc_vec, lam, F)
-    residual = F.norm()
-    F.destroy()
-    return FvKState(plate, plate.u.copy(), lam, 1, residual)
+    with _preserved(plate):
+        x = _flat_unit(plate)
+        x.scale(lam)
+        F = plate.create_residual()
+        plate.residual(x, lam, F)
+        residual = F.norm()
+        u = fem.Function(plate.W, name="state")
+        x.copy(u.x.petsc_vec)
+        u.x.scatter_forward()
+        for v in (x, F):
+            v.destroy()
+    return FvKState(plate, u, lam, 1, residual)
+
+
+@contextlib.contextmanager
+def _preserved(plate):
+    """``plate.preserved()`` where the plate has it, else the same by hand."""
+    if hasattr(plate, "preserved"):
+        with plate.preserved():
+            yield
+        return
+    saved_u, saved_lam = plate.u.x.array.copy(), plate.lam
+    try:
+        yield
+    finally:
+        plate.u.x.array[:] = saved_u
+        plate.lam = saved_lam
 
 
 # ------------------------------------------------------------------------------------------------
@@ -268,14 +287,78 @@ def _mode_function(plate, local_values: np.ndarray) -> fem.Function:
     n = V.dofmap.index_map.size_local
     f.x.array[:n] = local_values
     f.x.scatter_forward()
-    # Normalise: max |w| = 1, the largest-magnitude value positive (the same on every rank).
-    local = f.x.array[:n]
-    k = int(np.argmax(np.abs(local))) if n else 0
-    candidates = plate.comm.allgather(float(local[k]) if n else 0.0)
-    peak = max(candidates, key=abs)
+    # Normalise: max |w| = 1, the sign by a rule independent of the partition.
+    peak = _norm_inf(plate.comm, f.x.array[:n])
     if peak == 0:
         raise RuntimeError("a buckling mode is zero")
     f.x.array[:] /= peak
+    return fix_mode_sign(plate, f)
+
+
+# A fixed generic function (in coordinates relative to the bounding box): no symmetry of a
+# square, a disc or a rectangle maps it to a multiple of itself.
+def _generic(plate):
+    import ufl
+
+    lo, hi = _bounding_box(plate)
+    X = ufl.SpatialCoordinate(plate.mesh)
+    span = np.maximum(hi - lo, 1e-300)
+    x, y = (X[0] - lo[0]) / span[0], (X[1] - lo[1]) / span[1]
+    return 1.0 + x + 2.0 * y + 3.0 * x * y + x * x
+
+
+def _bounding_box(plate) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) of the mesh coordinates over all ranks (buffer reductions: the pickle-based
+    ``allreduce`` cannot take MIN/MAX of arrays)."""
+    x = plate.mesh.geometry.x[:, :2]
+    lo = np.min(x, axis=0) if len(x) else np.full(2, np.inf)
+    hi = np.max(x, axis=0) if len(x) else np.full(2, -np.inf)
+    glo, ghi = np.empty(2), np.empty(2)
+    plate.comm.Allreduce(np.ascontiguousarray(lo, dtype=float), glo, op=MPI.MIN)
+    plate.comm.Allreduce(np.ascontiguousarray(hi, dtype=float), ghi, op=MPI.MAX)
+    return glo, ghi
+
+
+def fix_mode_sign(plate, f: fem.Function, tie: float = 1e-6) -> fem.Function:
+    """Give a mode (a Function of the deflection space) a sign that does not depend on the
+    partition (an eigensolver's sign does), in place; returns ``f``. Collective.
+
+    1. The value of largest magnitude is positive, unless the largest positive and the largest
+       negative values agree to ``tie`` (relative): a mode odd under a symmetry of the plate;
+    2. then ``int f g dx > 0`` for the fixed generic ``g = 1 + x + 2 y + 3 x y + x^2`` (x, y
+       relative to the bounding box), unless ``|int f g| <= tie int |f|``;
+    3. then the value at the dof of largest magnitude with the smallest (x, y) is positive.
+    Rule 1 keeps the convention of :class:`BucklingResult` (peak positive) where it is
+    unambiguous; the ties of 1 are what made serial and parallel runs land on mirror branches.
+    """
+    import ufl
+
+    comm = plate.comm
+    V = f.function_space
+    n = V.dofmap.index_map.size_local
+    vals = f.x.array[:n]
+    top = comm.allreduce(float(np.max(vals, initial=0.0)), op=MPI.MAX)
+    bottom = -comm.allreduce(float(np.min(vals, initial=0.0)), op=MPI.MIN)
+    peak = max(top, bottom)
+    if peak == 0:
+        return f
+    sign = 0.0
+    if abs(top - bottom) > tie * peak:
+        sign = 1.0 if top > bottom else -1.0
+    else:
+        value = comm.allreduce(fem.assemble_scalar(fem.form(f * _generic(plate) * ufl.dx)))
+        size = comm.allreduce(fem.assemble_scalar(fem.form(abs(f) * ufl.dx)))
+        if abs(value) > tie * size:
+            sign = 1.0 if value > 0 else -1.0
+        else:
+            coords = V.tabulate_dof_coordinates()[:n, :2]
+            mine = np.flatnonzero(np.abs(vals) >= peak * (1 - tie))
+            cands = [(round(float(coords[i, 0]), 12), round(float(coords[i, 1]), 12),
+                      float(vals[i])) for i in mine]
+            every = [c for part in comm.allgather(cands) for c in part]
+            sign = -1.0 if every and min(every)[2] < 0 else 1.0
+    if sign < 0:
+        f.x.array[:] *= -1.0
     return f
 
 
@@ -364,12 +447,21 @@ def buckled_state(
     retries: int = 4,
     snes_options: dict | None = None,
     verbose: bool = False,
+    fallback: bool = True,
+    log: Callable[[str], None] | None = None,
 ):
     """Buckled states at ``lam``: Newton from the flat state plus ``sign * amplitude * mode``.
 
     Beyond the first critical strength the flat state is unstable and the pitchfork's pair of
     buckled states ``w, -w`` (no bending source) exists; starting Newton along the buckling
     mode picks that pair, where a generic bump may land on a branch of a higher mode.
+
+    Far above the threshold Newton from the mode can fail (line search stagnating, iteration
+    limit). Then, with ``fallback``, the state is reached by a continuation in the strength
+    alone: Newton from the mode at ``lam_c + (lam - lam_c) / 2^k`` (k = 1, 2, ...) until it
+    converges, then the strength is raised step by step to ``lam``, each Newton starting from
+    the last good state, the step halved on a failure and grown by 1.5 after a success. The
+    fallback is announced through ``log``.
 
     Args:
         plate: the plate (its strength is set to ``lam``).
@@ -385,39 +477,93 @@ def buckled_state(
         retries: amplitude doublings allowed when Newton returns to the flat state.
         snes_options: SNES overrides (see ``FvKPlate.solve``).
         verbose: print Newton iterations (rank 0).
+        fallback: continue in the strength when Newton from the mode fails.
+        log: where the fallback is announced (default: printed on rank 0).
 
     Returns:
-        One :class:`~fvk_dolfinx.state.FvKState` per sign (raises NewtonError if one fails).
-        Check ``state.stability``: 0 for the stable pair.
+        One :class:`~fvk_dolfinx.state.FvKState` per sign (raises NewtonError or RuntimeError
+        if one fails). Check ``state.stability``: 0 for the stable pair.
     """
+    from fvk_dolfinx.newton import NewtonError
     from fvk_dolfinx.state import FvKState
 
+    if log is None:
+        def log(message):
+            PETSc.Sys.Print(message, comm=plate.comm)
     if buckling is None:
         buckling = critical_strength(plate, nev=mode + 1, sign=1 if lam > 0 else -1)
     lam_c = float(buckling.strengths[mode])
     if not lam / lam_c > 1.0:
         raise ValueError(f"lam = {lam!r} is not beyond the critical strength {lam_c:.6g} of mode "
                          f"{mode}: the only state there is the flat one")
-    if amplitude is None:
-        m = plate.material
-        amplitude = 20.0 * np.sqrt(m.D / m.E) * np.sqrt(lam / lam_c - 1.0)
-    flat = flat_state(plate, lam)
-    out = []
-    for s in signs:
-        a = float(amplitude)
+
+    def from_mode(at: float, s: int):
+        a = float(amplitude) if amplitude is not None else 20.0 * np.sqrt(
+            plate.material.D / plate.material.E) * np.sqrt(at / lam_c - 1.0)
+        flat = flat_state(plate, at)
+        plate.lam = at
         for _ in range(retries + 1):
             plate.u.x.array[:] = flat.u.x.array
             _embed_mode(plate, buckling.modes[mode], plate.u.x.petsc_vec, float(s) * a)
             plate.u.x.scatter_forward()
             state = plate.solve(None, snes_options=snes_options, verbose=verbose)
             if state.max_abs_deflection() > 1e-6 * a:
-                break
+                return state
             a *= 2.0  # Newton went back to the flat state: start further out
-        else:
-            raise RuntimeError(f"Newton from the flat state plus {s:+d} x mode {mode} went back "
-                               f"to the flat state for every amplitude up to {a / 2:.3g}")
+        raise RuntimeError(f"Newton from the flat state plus {s:+d} x mode {mode} went back "
+                           f"to the flat state for every amplitude up to {a / 2:.3g}")
+
+    out = []
+    for s in signs:
+        try:
+            state = from_mode(lam, s)
+        except (NewtonError, RuntimeError) as e:
+            if not fallback:
+                raise
+            log(f"buckled_state: Newton from {s:+d} x mode {mode} at lam = {lam:.6g} failed "
+                f"({str(e).split(':')[0]}); falling back to a continuation in the strength")
+            state = _raise_strength(plate, lam, lam_c, lambda at, s=s: from_mode(at, s),
+                                    snes_options, verbose, log)
         out.append(FvKState(plate, state.u, lam, state.iterations, state.residual))
+    plate.lam = lam
     return out
+
+
+def _raise_strength(plate, lam, lam_c, from_mode, snes_options, verbose, log, levels=8):
+    """A buckled state at ``lam`` by raising the strength from a buckled state nearer
+    ``lam_c`` (see :func:`buckled_state`)."""
+    from fvk_dolfinx.newton import NewtonError
+
+    state = None
+    for k in range(1, levels + 1):
+        at = lam_c + (lam - lam_c) / 2**k
+        try:
+            state = from_mode(at)
+            break
+        except (NewtonError, RuntimeError):
+            continue
+    if state is None:
+        raise RuntimeError(f"Newton from the mode fails at every strength between lam_c = "
+                           f"{lam_c:.6g} and lam = {lam:.6g} tried (down to {at:.6g})")
+    log(f"buckled_state: from the mode at lam = {at:.6g}; raising the strength to {lam:.6g}")
+    step, smallest = (lam - at) / 4.0, abs(lam - lam_c) * 1e-6
+    while state.lam != lam:
+        nxt = lam if abs(lam - state.lam) <= abs(step) else state.lam + step
+        plate.lam = nxt
+        try:
+            new = plate.solve(state, snes_options=snes_options, verbose=verbose)
+        except NewtonError:
+            new = None
+        if new is None or new.max_abs_deflection() < 1e-3 * state.max_abs_deflection():
+            step *= 0.5  # failed, or fell back to the flat state
+            if abs(step) < smallest:
+                raise RuntimeError(f"the continuation in the strength stalls at lam = "
+                                   f"{state.lam:.6g} (step below {smallest:.3g})")
+            continue
+        state, step = new, 1.5 * step
+        log(f"buckled_state: lam = {state.lam:.6g}, max|w| = {state.max_abs_deflection():.4g}, "
+            f"{state.iterations} Newton iterations")
+    return state
 
 
 def mode_start(plate, buckling: BucklingResult, *, mode: int = 0, sign: int = 1,

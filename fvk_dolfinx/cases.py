@@ -4,40 +4,56 @@
 defects, looks for a stable equilibrium (see :func:`find_stable_state`), and writes into the
 output folder (default ``output/NAME/``)::
 
-    NAME.json        summary: max |w|, energies, stability count, slope jumps, Newton
-                     iterations, wall times, and the numbers the paper's claims are checked on
+    NAME.json        summary: max |w|, energies, stability count and "stable", "shallow",
+                     slope jumps, Newton iterations, wall times, the files written, and the
+                     numbers the paper's claims are checked on
     NAME_w.bp        w, Phi (VTX, for ParaView); NAME_stress.bp: sigma_11, sigma_22, sigma_12, K
     NAME.png         the paper-style figure (warped w + the three stress maps)
     NAME_w.png       the warped surface alone
+    NAME_path.csv    with [continuation]: the path (and NAME_branch.csv), checkpoints, diagrams
 
 The schema (every table but ``[geometry]``, ``[material]`` and ``[supports]`` is optional)::
 
     [case]            name, title, description, figure (the paper's label), claim
     [geometry]        builder = "paper_plate" | "rectangle" | "disc" | "polygon" | "msh"
-                      paper_plate: case, h, refine, order
-                      rectangle:   corner, size, h, points, curves, regions, refine, order
-                      disc:        centre, radius, h, points, curves, regions, refine, order
-                      polygon:     vertices, h, points, curves, regions, refine, order
+                      paper_plate: case, h, refine, order, max_cells
+                      rectangle:   corner, size, h, points, curves, regions, refine, order,
+                                   max_cells
+                      disc:        centre, radius, h, points, curves, regions, refine, order,
+                                   max_cells
+                      polygon:     vertices, h, points, curves, regions, refine, order,
+                                   max_cells
                       msh:         path (relative to the case file)
                       points  = { NAME = [x, y] }
                       curves  = { NAME = { segment = [[x, y], [x, y]] }
                                        | { polyline = [[x, y], ...] } | { circle = [x, y, r] } }
                       regions = { NAME = { circle = [x, y, r] } | { polygon = [[x, y], ...] } }
                       refine  = { NAME = [h_local, radius] }
+                      max_cells (2e6): the largest estimated cell count (estimate_cells)
     [material]        E, D, nu (default 0.3)
     [[defects]]       type = one of DEFECT_TYPES, with its keys (see DEFECT_KEYS)
     [supports]        pins = [point name or [x, y], ...]; edges = { EDGE = "free" |
                       "clamped" | "simply_supported" }
-    [solver]          degree (2), beta, strength (1.0), initial = "search" | "flat" | "bump"
-                      | "shapes" | "ramp", amplitude (0.05), bump_site, bump_width (0.3),
+    [solver]          degree (2), beta, strength (1.0), initial = "deflation" | "search"
+                      | "flat" | "bump" | "shapes" | "ramp", amplitude (0.05 for the
+                      heuristics; one more rung for deflation), bump_site, bump_width (0.3),
                       search_rounds (3), ramp_steps (8),
                       snes = { option = value }
     [output]          fields (true), pictures (true), format = "vtx" | "xdmf",
                       probe_radius (0.25)
     [continuation]    start, target, ds, ds_max, max_steps, switch_branch (true)
+    [refinement]      indicator ("residual" | "residual_h1"), steps (4), fraction (0.5),
+                      max_dofs (none):
+                      adaptive mark-and-refine after the solve (fvk_dolfinx.adaptivity)
 
 Numbers may be written as expressions of ``pi`` (``angle = "pi/3"``). Every problem found is
 reported at once, each with the key, the TOML line and what is allowed (:class:`CaseError`).
+Checked before meshing, besides types, ranges and names: named points, sites and pins inside
+the domain (rectangle, disc, polygon); no defect site on the boundary or within round-off of
+it (``BOUNDARY_TOL`` x the diameter: the Airy function is pinned there and a source would be
+overwritten); the estimated cell count at most ``max_cells``. Pins given as ``[x, y]`` become
+geometry points (mesh vertices). For a mesh file the same site and pin checks run once it is
+read, before the plate is built (a pin off its vertices is refused with the nearest vertex).
 """
 
 from __future__ import annotations
@@ -51,11 +67,10 @@ import pathlib
 import re
 import time
 import tomllib
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 from mpi4py import MPI
-from petsc4py import PETSc
 
 import numpy as np
 import ufl
@@ -67,6 +82,7 @@ __all__ = [
     "DEFECT_TYPES",
     "Case",
     "CaseError",
+    "SolveError",
     "buckling_mode",
     "buckling_modes",
     "build_defects",
@@ -76,6 +92,7 @@ __all__ = [
     "is_w_symmetric",
     "load_case",
     "parse_case",
+    "estimate_cells",
     "run_case",
     "state_summary",
 ]
@@ -84,7 +101,7 @@ __all__ = [
 
 BUILDERS = ("paper_plate", "rectangle", "disc", "polygon", "msh")
 EDGE_KINDS = ("free", "clamped", "simply_supported")
-INITIAL = ("search", "flat", "bump", "shapes", "ramp")
+INITIAL = ("deflation", "search", "flat", "bump", "shapes", "ramp")  # equilibria.STRATEGIES
 PAPER_CASES = ("centre_point", "line_y1", "lines_x1_y1", "loop")
 PAPER_POINTS = {
     "centre": (1.0, 1.0),
@@ -100,17 +117,25 @@ PAPER_CURVES = {
     "loop": {"loop": "circle"},
 }
 RECTANGLE_EDGES = ("bottom", "right", "top", "left")
+PAPER_CURVE_LENGTHS = {"line_y1": 2.0, "line_x1": 2.0, "loop": math.pi}
+MAX_CELLS = 2_000_000  # default limit of the estimated cell count ([geometry] max_cells)
+# gmsh's triangles of size h: about CELLS_PER_H2 / h^2 per unit area (an equilateral triangle
+# of side h has area sqrt(3)/4 h^2); see estimate_cells for how close that is
+CELLS_PER_H2 = 4.0 / math.sqrt(3.0)
+BOUNDARY_TOL = 1e-8  # relative to the domain's diameter: closer to the boundary is "on" it
+GRADING = 2.0  # as geometry._GRADING: refine's size grows by 1/GRADING per unit distance
 
 TABLES = ("case", "geometry", "material", "defects", "supports", "solver", "output",
-          "continuation")
+          "continuation", "refinement")
 CASE_KEYS = ("name", "title", "description", "figure", "claim")
 GEOMETRY_KEYS = {
-    "paper_plate": ("builder", "case", "h", "refine", "order"),
+    "paper_plate": ("builder", "case", "h", "refine", "order", "max_cells"),
     "rectangle": ("builder", "corner", "size", "h", "points", "curves", "regions", "refine",
-                  "order"),
+                  "order", "max_cells"),
     "disc": ("builder", "centre", "radius", "h", "points", "curves", "regions", "refine",
-             "order"),
-    "polygon": ("builder", "vertices", "h", "points", "curves", "regions", "refine", "order"),
+             "order", "max_cells"),
+    "polygon": ("builder", "vertices", "h", "points", "curves", "regions", "refine", "order",
+                "max_cells"),
     "msh": ("builder", "path"),
 }
 MATERIAL_KEYS = ("E", "D", "nu")
@@ -119,12 +144,14 @@ SOLVER_KEYS = ("degree", "beta", "strength", "initial", "amplitude", "bump_site"
                "search_rounds", "ramp_steps", "snes")
 OUTPUT_KEYS = ("fields", "pictures", "format", "probe_radius")
 CONTINUATION_KEYS = ("start", "target", "ds", "ds_max", "max_steps", "switch_branch")
+REFINEMENT_KEYS = ("indicator", "steps", "fraction", "max_dofs")
 
 # defect type -> {key: (kind, required)}; kinds: site, curve, region, number, vector
 DEFECT_KEYS: dict[str, dict[str, tuple[str, bool]]] = {
     "wedge_disclination": {"site": ("site", True), "angle": ("number", False),
-                           "s": ("number", False)},
-    "edge_dislocation": {"site": ("site", True), "burgers": ("vector", True)},
+                           "s": ("number", False), "core_radius": ("positive", False)},
+    "edge_dislocation": {"site": ("site", True), "burgers": ("vector", True),
+                         "core_radius": ("positive", False)},
     "dislocation_line": {"curve": ("curve", True), "burgers": ("vector", True),
                          "tangent": ("vector", True)},
     "dislocation_loop": {"curve": ("closed_curve", True), "b": ("number", True)},
@@ -382,23 +409,50 @@ class Case:
     continuation: dict | None
     source: str = "<dict>"
     names: dict | None = None
+    refinement: dict | None = None  # [refinement] settings, or None
 
     @property
     def h(self) -> float | None:
         """The mesh size (None for a mesh file)."""
         return self.geometry.get("h")
 
+    @property
+    def cells_estimate(self) -> float | None:
+        """About how many cells the mesh will have (:func:`estimate_cells`; None: a mesh
+        file)."""
+        return estimate_cells(self.geometry, self.names)
+
     def with_h(self, h: float) -> Case:
-        """A copy with mesh size ``h`` (for coarse runs); ignored for mesh files."""
+        """A copy with mesh size ``h`` (refine sizes capped at h), its cell count checked
+        against ``max_cells``. Raises :class:`CaseError` for a mesh file (its cells are given)."""
         if self.geometry["builder"] == "msh":
-            return self
+            raise CaseError([("geometry.h", None, "a mesh size does not apply to a mesh file "
+                              "(builder = \"msh\"): its cells are given; drop --h, or mesh the "
+                              "file again with gmsh")], self.source)
         if not (isinstance(h, int | float) and h > 0 and math.isfinite(h)):
             raise CaseError([("geometry.h", None, f"{h!r} is not allowed; it must be > 0")],
                             self.source)
         geometry = dict(self.geometry, h=float(h))
         if "refine" in geometry:
             geometry["refine"] = {k: (min(hl, h), r) for k, (hl, r) in geometry["refine"].items()}
-        return dataclasses.replace(self, geometry=geometry)
+        return dataclasses.replace(self, geometry=geometry)._checked_size()
+
+    def with_max_cells(self, max_cells: int) -> Case:
+        """A copy with another limit of the estimated cell count (ignored for a mesh file)."""
+        if self.geometry["builder"] == "msh":
+            return self
+        if isinstance(max_cells, bool) or not isinstance(max_cells, int) or max_cells < 1:
+            raise CaseError([("geometry.max_cells", None, f"{max_cells!r} is not allowed; it "
+                              "must be an integer >= 1")], self.source)
+        geometry = dict(self.geometry, max_cells=max_cells)
+        return dataclasses.replace(self, geometry=geometry)._checked_size()
+
+    def _checked_size(self) -> Case:
+        ck = _Checker(_Lines(None))
+        _check_cells(ck, self.geometry, self.names, ("geometry",))
+        if ck.problems:
+            raise CaseError(ck.problems, self.source)
+        return self
 
 
 def load_case(path: str | os.PathLike) -> Case:
@@ -444,12 +498,14 @@ def parse_case(data: dict, *, source: str = "<dict>", text: str | None = None,
     solver = _check_solver(ck, data.get("solver", {}), names)
     output = _check_output(ck, data.get("output", {}))
     continuation = _check_continuation(ck, data.get("continuation"), solver)
+    refinement = _check_refinement(ck, data.get("refinement"))
     if ck.problems:
         raise CaseError(ck.problems, source)
     return Case(name=name, title=strings["title"] or name, description=strings["description"],
                 figure=strings["figure"], claim=strings["claim"], geometry=geometry,
                 material=material, defects=defects, pins=pins, edges=edges, solver=solver,
-                output=output, continuation=continuation, source=source, names=names)
+                output=output, continuation=continuation, source=source, names=names,
+                refinement=refinement)
 
 
 def _check_geometry(ck: _Checker, data: Any, base: pathlib.Path) -> tuple[dict, dict | None]:
@@ -474,6 +530,8 @@ def _check_geometry(ck: _Checker, data: Any, base: pathlib.Path) -> tuple[dict, 
     out["h"] = ck.number(data, path, "h", 0.1, low=0.0, low_open=True, rule="the mesh size")
     out["order"] = ck.number(data, path, "order", 1, integer=True, low=1, high=2,
                              rule="geometry order 1 or 2")
+    out["max_cells"] = ck.number(data, path, "max_cells", MAX_CELLS, integer=True, low=1,
+                                 rule="the largest estimated number of cells meshed")
     names: dict[str, Any] = {"points": {}, "curves": {}, "regions": {"bulk"}, "edges": (),
                              "bbox": None}
     if builder == "paper_plate":
@@ -518,6 +576,8 @@ def _check_geometry(ck: _Checker, data: Any, base: pathlib.Path) -> tuple[dict, 
             if verts and verts[0] == verts[-1]:
                 n -= 1
             names["edges"] = tuple(f"edge{i}" for i in range(n))
+            if n >= 3:
+                names["polygon"] = tuple(verts[:n])
         out["points"] = _check_named_points(ck, data.get("points", {}), path + ("points",))
         out["curves"], curve_kinds = _check_curves(ck, data.get("curves", {}), path + ("curves",))
         out["regions"] = _check_regions(ck, data.get("regions", {}), path + ("regions",))
@@ -552,18 +612,159 @@ def _check_geometry(ck: _Checker, data: Any, base: pathlib.Path) -> tuple[dict, 
         out["refine"] = out_refine
     for pname, xy in names["points"].items():
         if not _inside(names, xy):
-            ck.fail(path + ("points", pname), f"point {list(xy)} lies outside the domain")
+            ck.fail(path + ("points", pname), f"point {list(xy)} lies outside the domain"
+                    + _domain_text(names))
+    if not ck.problems:
+        _check_cells(ck, out, names, path)
     return out, names
 
 
-def _inside(names: dict, xy: Sequence[float], tol: float = 1e-12) -> bool:
+def _area(names: dict) -> float | None:
     if names.get("bbox"):
         (x0, y0), (x1, y1) = names["bbox"]
-        return x0 - tol <= xy[0] <= x1 + tol and y0 - tol <= xy[1] <= y1 + tol
+        return (x1 - x0) * (y1 - y0)
+    if names.get("disc"):
+        return math.pi * names["disc"][1] ** 2
+    if names.get("polygon"):
+        v = np.array(names["polygon"])
+        return 0.5 * abs(float(np.dot(v[:, 0], np.roll(v[:, 1], -1))
+                               - np.dot(v[:, 1], np.roll(v[:, 0], -1))))
+    return None
+
+
+def _lengths(geometry: dict, names: dict) -> dict[str, float]:
+    """Lengths of the named curves and edges (for the cell estimate of their refinement)."""
+    out: dict[str, float] = {}
+    if geometry.get("builder") == "paper_plate":
+        out.update({k: PAPER_CURVE_LENGTHS[k] for k in names["curves"]})
+    for k, (kind, v) in geometry.get("curves", {}).items():
+        if kind == "circle":
+            out[k] = 2.0 * math.pi * v[2]
+        else:
+            out[k] = sum(math.dist(a, b) for a, b in zip(v, v[1:]))
+    if names.get("bbox"):
+        (x0, y0), (x1, y1) = names["bbox"]
+        out.update(bottom=x1 - x0, top=x1 - x0, left=y1 - y0, right=y1 - y0)
+    elif names.get("disc"):
+        out["boundary"] = 2.0 * math.pi * names["disc"][1]
+    elif names.get("polygon"):
+        v = names["polygon"]
+        out.update({f"edge{i}": math.dist(a, b) for i, (a, b) in enumerate(zip(v, v[1:] + v[:1]))})
+    return out
+
+
+def estimate_cells(geometry: dict, names: dict | None) -> float | None:
+    """About how many triangles gmsh makes for a case's geometry (None for a mesh file).
+
+    ``CELLS_PER_H2 / size^2`` per unit area, integrated: the domain at size h, plus for each
+    ``refine`` entry the excess of its zone (a disc about a point, a band along a curve or
+    inside an edge) at size h_local within the radius and graded linearly up to h beyond, as
+    :func:`fvk_dolfinx.geometry.rectangle` sets it. Measured against gmsh on 8 geometries
+    (paper plate h 0.2 and 0.05, edge1's refined core at h 0.1 and 0.3, a refined loop, a disc
+    with and without a refined rim, a triangle; 231 to 5138 cells): 0.88 to 1.00 of the count.
+    """
+    if names is None or geometry.get("h") is None:
+        return None
+    area = _area(names)
+    if area is None:
+        return None
+    h = geometry["h"]
+    total = CELLS_PER_H2 * area / h**2
+    lengths = _lengths(geometry, names)
+    for key, (h_local, radius) in geometry.get("refine", {}).items():
+        if h_local >= h:
+            continue
+        # distance d from the entity: size s(d) = h_local up to radius, then graded up to h
+        d = np.linspace(0.0, radius + GRADING * (h - h_local), 2001)
+        size = np.minimum(h_local + np.maximum(d - radius, 0.0) / GRADING, h)
+        excess = CELLS_PER_H2 * (1.0 / size**2 - 1.0 / h**2)
+        if key in names["points"]:
+            width = 2.0 * math.pi * d  # circumference at distance d
+        else:
+            width = np.full_like(d, (1.0 if key in names["edges"] else 2.0) * lengths.get(key, 0))
+        f = excess * width
+        total += float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(d)))
+    return total
+
+
+def _check_cells(ck: _Checker, geometry: dict, names: dict, path: tuple,
+                 max_cells: int | None = None) -> None:
+    n = estimate_cells(geometry, names)
+    limit = max_cells if max_cells is not None else geometry.get("max_cells", MAX_CELLS)
+    if n is not None and n > limit:
+        refine = geometry.get("refine")
+        ck.fail(path + ("h",), f"h = {geometry['h']:g}" + (f" with refine = {refine}" if refine
+                else "") + f" would mesh about {n:.3g} cells, more than max_cells = {limit:g}; "
+                "use a larger h (or a coarser refine), or raise the limit ([geometry] "
+                "max_cells, or --max-cells on the command line) if you mean it")
+
+
+def _signed_distance(names: dict, xy: Sequence[float]) -> float | None:
+    """Distance from ``xy`` to the domain's boundary: > 0 inside, < 0 outside (None: the
+    shape is not known before meshing, a mesh file)."""
+    x, y = float(xy[0]), float(xy[1])
+    if names.get("bbox"):
+        (x0, y0), (x1, y1) = names["bbox"]
+        dx, dy = min(x - x0, x1 - x), min(y - y0, y1 - y)
+        return min(dx, dy) if dx >= 0 and dy >= 0 else -math.hypot(min(dx, 0.0), min(dy, 0.0))
     if names.get("disc"):
         (cx, cy), r = names["disc"]
-        return math.hypot(xy[0] - cx, xy[1] - cy) <= r + tol
-    return True
+        return r - math.hypot(x - cx, y - cy)
+    if names.get("polygon"):
+        verts = names["polygon"]
+        sides = list(zip(verts, verts[1:] + verts[:1]))
+        d = min(_segment_distance((x, y), a, b) for a, b in sides)
+        # even-odd rule: a ray to +x crosses the boundary an odd number of times from inside
+        inside = False
+        for (ax, ay), (bx, by) in sides:
+            if (ay > y) != (by > y) and x < ax + (y - ay) * (bx - ax) / (by - ay):
+                inside = not inside
+        return d if inside else -d
+    return None
+
+
+def _segment_distance(p, a, b) -> float:
+    p, a, b = (np.asarray(v, dtype=float)[:2] for v in (p, a, b))
+    ab = b - a
+    t = 0.0 if not ab.any() else float(np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * ab)))
+
+
+def _diameter(names: dict) -> float | None:
+    """The domain's diameter (None if unknown before meshing)."""
+    if names.get("bbox"):
+        (x0, y0), (x1, y1) = names["bbox"]
+        return math.hypot(x1 - x0, y1 - y0)
+    if names.get("disc"):
+        return 2.0 * names["disc"][1]
+    if names.get("polygon"):
+        v = np.array(names["polygon"])
+        return float(np.max(np.linalg.norm(v[:, None, :] - v[None, :, :], axis=-1)))
+    return None
+
+
+def _boundary_tol(names: dict) -> float:
+    """Distances to the boundary below this are round-off (gmsh merges points closer than
+    about 1e-8 of the model size): such a point is on the boundary."""
+    return BOUNDARY_TOL * (_diameter(names) or 1.0)
+
+
+def _domain_text(names: dict) -> str:
+    if names.get("bbox"):
+        (x0, y0), (x1, y1) = names["bbox"]
+        return f" [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}]"
+    if names.get("disc"):
+        (cx, cy), r = names["disc"]
+        return f" (the disc of radius {r:g} about ({cx:g}, {cy:g}))"
+    if names.get("polygon"):
+        return f" (the polygon {[list(v) for v in names['polygon']]})"
+    return ""
+
+
+def _inside(names: dict, xy: Sequence[float]) -> bool:
+    """Inside the domain or on its boundary (True when the shape is not known yet)."""
+    d = _signed_distance(names, xy)
+    return d is None or d >= -_boundary_tol(names)
 
 
 def _check_named_points(ck: _Checker, data: Any, path: tuple) -> dict:
@@ -656,7 +857,8 @@ def _check_name(ck: _Checker, value: Any, path: tuple, kind: str, names: dict | 
     if kind == "site" and isinstance(value, list):
         xy = ck.point(value, path)
         if xy is not None and names is not None and not _inside(names, xy):
-            ck.fail(path, f"site {list(xy)} lies outside the domain")
+            what = "pin" if "pins" in path else "site"
+            ck.fail(path, f"{what} {list(xy)} lies outside the domain" + _domain_text(names))
         return xy
     if not isinstance(value, str):
         what = "a point name or [x, y]" if kind == "site" else f"a {kind.replace('_', ' ')} name"
@@ -715,6 +917,12 @@ def _check_defects(ck: _Checker, data: Any, names: dict | None) -> list[dict]:
                         "s pi/3, the paper's hexagonal-lattice units)")
             elif "s" in d and item.get("s") is not None:
                 item["angle"] = item.pop("s") * math.pi / 3
+        site = item.get("site")
+        if site is not None and names is not None:
+            xy = names["points"].get(site) if isinstance(site, str) else site
+            d = None if xy is None else _signed_distance(names, xy)
+            if d is not None and abs(d) <= _boundary_tol(names):
+                ck.fail(path + ("site",), _on_boundary(kind, i, site, xy, d))
         if kind == "dislocation_line" and item.get("burgers") and item.get("tangent"):
             b, t = np.array(item["burgers"]), np.array(item["tangent"])
             if np.linalg.norm(t) == 0:
@@ -724,6 +932,14 @@ def _check_defects(ck: _Checker, data: Any, names: dict | None) -> list[dict]:
                         f"{list(t)}; an in-plane edge dislocation line needs burgers ⊥ tangent")
         out.append(item)
     return out
+
+
+def _on_boundary(kind: str, i: int, site: Any, xy: Sequence[float], d: float) -> str:
+    where = f"{site!r} = {list(xy)}" if isinstance(site, str) else f"{list(xy)}"
+    return (f"the {kind} defects[{i}] sits at {where}, on the boundary (distance {abs(d):.1e}): "
+            "the Airy function is pinned to 0 with zero slope on the boundary, so a source "
+            "there would be overwritten and the plate come out flat; move the site inside "
+            "the plate (pins on the boundary are fine)")
 
 
 def _check_supports(ck: _Checker, data: Any, names: dict | None) -> tuple[list, dict]:
@@ -775,8 +991,8 @@ def _check_solver(ck: _Checker, data: Any, names: dict | None) -> dict:
         "beta": ck.number(data, path, "beta", None, low=0.0, low_open=True,
                           rule="interior penalty"),
         "strength": ck.number(data, path, "strength", 1.0),
-        "initial": ck.string(data, path, "initial", "search", choices=INITIAL),
-        "amplitude": ck.number(data, path, "amplitude", 0.05, low=0.0, low_open=True),
+        "initial": ck.string(data, path, "initial", "deflation", choices=INITIAL),
+        "amplitude": ck.number(data, path, "amplitude", None, low=0.0, low_open=True),
         "bump_width": ck.number(data, path, "bump_width", 0.3, low=0.0, low_open=True),
         "search_rounds": ck.number(data, path, "search_rounds", 3, integer=True, low=0, high=20),
         "ramp_steps": ck.number(data, path, "ramp_steps", 8, integer=True, low=1, high=200),
@@ -818,6 +1034,18 @@ def _check_output(ck: _Checker, data: Any) -> dict:
     }
 
 
+def _check_refinement(ck: _Checker, data: Any) -> dict | None:
+    if data is None:
+        return None
+    path = ("refinement",)
+    data = ck.table(data, path, REFINEMENT_KEYS)
+    return {"indicator": ck.string(data, path, "indicator", "residual",
+                                      choices=("residual", "residual_h1")),
+            "steps": ck.number(data, path, "steps", 4, integer=True, low=1),
+            "fraction": ck.number(data, path, "fraction", 0.5, low=0.0, low_open=True, high=1.0),
+            "max_dofs": ck.number(data, path, "max_dofs", None, integer=True, low=1)}
+
+
 def _check_continuation(ck: _Checker, data: Any, solver: dict) -> dict | None:
     if data is None:
         return None
@@ -850,17 +1078,40 @@ def build_geometry(case: Case, comm: MPI.Comm = MPI.COMM_WORLD):
         geo = g.from_gmsh(comm, spec["path"])
         _check_names_against(case, geo)
         return geo
-    common = {"h": spec["h"], "refine": spec.get("refine"), "order": spec["order"]}
+    # cored defects at named sites: the mesh resolves their cores by default (issue 16)
+    refine = _core_refinement(build_defects(case), spec.get("refine"))
+    common = {"h": spec["h"], "refine": refine, "order": spec["order"]}
     if builder == "paper_plate":
-        return g.paper_plate(comm, spec["case"], **common)
+        inputs = g._paper_inputs(spec["case"])
+        inputs["points"] = {**inputs["points"], **_pin_points(case, inputs["points"])}
+        return g.rectangle(comm, **common, **inputs)
     curves = {k: _curve_spec(g, *v) for k, v in spec["curves"].items()}
     regions = {k: _region_spec(g, *v) for k, v in spec["regions"].items()}
-    common.update(points=spec["points"], curves=curves, regions=regions)
+    points = {**spec["points"], **_pin_points(case, spec["points"])}
+    common.update(points=points, curves=curves, regions=regions)
     if builder == "rectangle":
         return g.rectangle(comm, corner=spec["corner"], size=spec["size"], **common)
     if builder == "disc":
         return g.disc(comm, centre=spec["centre"], radius=spec["radius"], **common)
     return g.polygon(comm, spec["vertices"], **common)
+
+
+def _pin_points(case: Case, points: dict) -> dict:
+    """Pins given as [x, y] as extra geometry points ``pin<i>``, so that they are mesh vertices
+    (unless a named point is there already)."""
+    out = {}
+    known = [np.asarray(xy[:2], dtype=float) for xy in points.values()]
+    for i, p in enumerate(case.pins):
+        if isinstance(p, str) or any(np.allclose(p[:2], q, rtol=0, atol=1e-12) for q in known):
+            continue
+        name = f"pin{i}"
+        taken = {*points, *out, *(case.names or {}).get("curves", {}),
+                 *(case.names or {}).get("regions", ()), *(case.names or {}).get("edges", ())}
+        while name in taken:
+            name = "_" + name
+        out[name] = tuple(p[:2])
+        known.append(np.asarray(p[:2], dtype=float))
+    return out
 
 
 def _curve_spec(g, kind: str, value):
@@ -890,13 +1141,69 @@ def _check_names_against(case: Case, geo) -> None:
                     continue
                 _check_name(ck, d[key], ("defects", i, key), kind, names)
     for i, p in enumerate(case.pins):
-        _check_name(ck, p, ("supports", "pins", i), "site", names)
+        if isinstance(p, str):  # coordinates: checked against the vertices below
+            _check_name(ck, p, ("supports", "pins", i), "site", names)
     for key in case.edges:
         if key not in names["edges"]:
             ck.fail(("supports", "edges", key), f"unknown edge {key!r}; the mesh's edges are: "
                     f"{', '.join(names['edges']) or '(none)'}")
+    if not ck.problems:
+        _check_on_mesh(ck, case, geo, names)
     if ck.problems:
         raise CaseError(ck.problems, case.source)
+
+
+def _check_on_mesh(ck: _Checker, case: Case, geo, names: dict) -> None:
+    """Mesh file (collective): defect sites on the boundary, coordinate pins off the vertices."""
+    from fvk_dolfinx import geometry as g
+
+    x = geo.mesh.geometry.x
+    lo = np.min(geo.comm.allgather(np.min(x[:, :2], axis=0, initial=np.inf)), axis=0)
+    hi = np.max(geo.comm.allgather(np.max(x[:, :2], axis=0, initial=-np.inf)), axis=0)
+    tol = BOUNDARY_TOL * float(np.linalg.norm(hi - lo))
+    for i, d in enumerate(case.defects):
+        site = d.get("site")
+        if site is None:
+            continue
+        xy = names["points"][site][:2] if isinstance(site, str) else site
+        dist = _mesh_boundary_distance(geo, xy)
+        if dist <= tol:
+            ck.fail(("defects", i, "site"), _on_boundary(d["type"], i, site, xy, dist))
+    coords = g._owned_vertex_coordinates(geo.mesh)[:, :2]
+    for i, p in enumerate(case.pins):
+        if isinstance(p, str):
+            continue
+        dist = np.linalg.norm(coords - np.asarray(p[:2]), axis=1) if len(coords) else []
+        k = int(np.argmin(dist)) if len(coords) else -1
+        best = geo.comm.allgather((float(dist[k]), coords[k].tolist()) if k >= 0
+                                  else (math.inf, None))
+        gap, nearest = min(best, key=lambda b: b[0])
+        if gap > tol:
+            ck.fail(("supports", "pins", i), f"pin {list(p)} is not a vertex of the mesh "
+                    f"{case.geometry['path']!r}; the nearest vertex is {nearest} (at distance "
+                    f"{gap:.3g}): pin that point, or a named point of the mesh")
+
+
+def _mesh_boundary_distance(geo, xy: Sequence[float]) -> float:
+    """Distance from ``xy`` to the mesh's boundary facets (collective)."""
+    import dolfinx
+
+    msh = geo.mesh
+    fdim = msh.topology.dim - 1
+    msh.topology.create_connectivity(fdim, fdim + 1)
+    facets = dolfinx.mesh.exterior_facet_indices(msh.topology)
+    nodes = dolfinx.mesh.entities_to_geometry(msh, fdim, facets, False)
+    best = math.inf
+    x = msh.geometry.x
+    for ends in nodes:
+        best = min(best, _segment_distance(xy, x[ends[0]], x[ends[1]]))  # the end vertices
+    return msh.comm.allreduce(best, op=MPI.MIN)
+
+
+def _core_refinement(defects, refine):
+    from fvk_dolfinx.defects import core_refinement
+
+    return core_refinement(defects, refine) or None
 
 
 def build_defects(case: Case) -> list:
@@ -909,9 +1216,9 @@ def build_defects(case: Case) -> list:
         site = d.get("site")
         site = tuple(site) if isinstance(site, tuple | list) else site
         if t == "wedge_disclination":
-            out.append(df.WedgeDisclination(site, d["angle"]))
+            out.append(df.WedgeDisclination(site, d["angle"], d.get("core_radius")))
         elif t == "edge_dislocation":
-            out.append(df.EdgeDislocation(site, d["burgers"]))
+            out.append(df.EdgeDislocation(site, d["burgers"], d.get("core_radius")))
         elif t == "dislocation_line":
             out.append(df.DislocationLine(d["curve"], d["burgers"], d["tangent"]))
         elif t == "dislocation_loop":
@@ -942,342 +1249,20 @@ def build_plate(case: Case, geometry, options_prefix: str = "fvk_case_"):
                     options_prefix=options_prefix)
 
 
-# --- looking for a stable state ------------------------------------------------------------------
+# --- looking for a stable state: in fvk_dolfinx.equilibria (issue 12), re-exported here -------
 
-
-def _deflection_dofs(plate) -> tuple[Any, np.ndarray, int]:
-    V0, dofs = plate.V[0]
-    return V0, np.asarray(dofs), V0.dofmap.index_map.size_local
-
-
-class _SchurInverse:
-    """PETSc shell: ``y = (J^{-1})_ww x``, the inverse of the Schur complement of the Phi block
-    (one MUMPS factorisation of the full Hessian J, one solve per product)."""
-
-    def __init__(self, ksp: PETSc.KSP, J: PETSc.Mat, iset: PETSc.IS):
-        self.ksp, self.iset = ksp, iset
-        self.b, self.z = J.createVecRight(), J.createVecRight()
-
-    def mult(self, _mat, x, y):
-        self.b.set(0.0)
-        sub = self.b.getSubVector(self.iset)
-        x.copy(sub)
-        self.b.restoreSubVector(self.iset, sub)
-        self.ksp.solve(self.b, self.z)
-        sub = self.z.getSubVector(self.iset)
-        sub.copy(y)
-        self.z.restoreSubVector(self.iset, sub)
-
-    def free(self):
-        self.b.destroy()
-        self.z.destroy()
-
-
-def buckling_modes(plate, state, nev: int | None = None) -> list[tuple[float, fem.Function]]:
-    """The unstable directions of ``state``: eigenpairs of the Schur complement
-    ``S = J_ww - J_wPhi J_PhiPhi^{-1} J_Phiw`` of the Hessian, lowest first (collective).
-
-    The Hessian is a saddle (negative definite in Phi); by inertia additivity its extra
-    negative eigenvalues (``state.stability``) are those of S, the Hessian of the energy
-    reduced to w. On the flat state ``J_wPhi = 0`` and S is the w-block. S is not formed:
-    SLEPc (Krylov-Schur) works on ``S^{-1} = (J^{-1})_ww``, one MUMPS factorisation of J, whose
-    most negative eigenvalues ``1/mu`` are S's negative eigenvalues ``mu`` (all of them when
-    ``nev`` is the stability count). For a stable state the softest modes (smallest
-    ``mu > 0``) are returned instead.
-
-    Args:
-        plate: The :class:`~fvk_dolfinx.plate.FvKPlate`.
-        state: Its :class:`~fvk_dolfinx.state.FvKState`.
-        nev: How many eigenpairs (default: the number of unstable directions, at least 1).
-
-    Returns:
-        ``[(mu, w as a Function of the deflection space), ...]`` sorted by ``mu``.
-    """
-    from slepc4py import SLEPc
-
-    comm = plate.comm
-    k = state.stability
-    nev = max(k, 1) if nev is None else nev
-    J = plate.create_jacobian()
-    plate.jacobian(state.u.x.petsc_vec, state.lam, J)
-    V0, dofs, n0 = _deflection_dofs(plate)
-    imap = plate.W.dofmap.index_map
-    owned = dofs[:n0].astype(np.int32)
-    if np.any(owned >= imap.size_local):
-        raise RuntimeError("owned deflection dofs map to ghost dofs of the mixed space")
-    iset = PETSc.IS().createGeneral(imap.local_to_global(owned).astype(PETSc.IntType), comm=comm)
-    ksp = plate._ksp(J, "mode_")  # the plate's MUMPS factorisation (LDL^T), solves only
-    ctx = _SchurInverse(ksp, J, iset)
-    n_global = iset.getSizes()[1] if hasattr(iset, "getSizes") else comm.allreduce(n0)
-    op = PETSc.Mat().createPython(((n0, n_global), (n0, n_global)), ctx, comm=comm)
-    op.setUp()
-    eps = SLEPc.EPS().create(comm)
-    eps.setOptionsPrefix(plate.options_prefix + "mode_")
-    eps.setOperators(op)
-    eps.setProblemType(SLEPc.EPS.ProblemType.HEP)
-    eps.setDimensions(nev=nev)
-    eps.setWhichEigenpairs(SLEPc.EPS.Which.SMALLEST_REAL if k > 0
-                           else SLEPc.EPS.Which.LARGEST_REAL)
-    eps.setTolerances(tol=1e-8, max_it=500)
-    eps.setFromOptions()
-    eps.solve()
-    out = []
-    x = op.createVecRight()
-    for i in range(min(eps.getConverged(), nev)):
-        theta = eps.getEigenpair(i, x).real
-        f = fem.Function(V0, name="mode")
-        f.x.array[:n0] = x.array_r
-        f.x.scatter_forward()
-        out.append((1.0 / theta if theta != 0 else math.inf, f))
-    for obj in (x, eps, op, ksp, J, iset):
-        obj.destroy()
-    ctx.free()
-    return sorted(out, key=lambda p: p[0])
-
-
-def buckling_mode(plate, state) -> tuple[float, fem.Function]:
-    """The lowest eigenpair of the reduced Hessian (in w) at ``state`` (see
-    :func:`buckling_modes`); a negative eigenvalue means ``state`` is unstable along it."""
-    modes = buckling_modes(plate, state)
-    if not modes:
-        raise RuntimeError("SLEPc found no eigenpair of the reduced Hessian")
-    return modes[0]
-
-
-def _perturbed(plate, state, shape: fem.Function, amplitude: float) -> fem.Function:
-    """``state.u`` with ``amplitude * shape / max|shape|`` added to w."""
-    _, dofs, _ = _deflection_dofs(plate)
-    peak = plate.comm.allreduce(float(np.max(np.abs(shape.x.array), initial=0.0)), op=MPI.MAX)
-    u = state.u.copy()
-    if peak > 0:
-        u.x.array[dofs] += (amplitude / peak) * shape.x.array
-    return u
-
-
-def _bump(plate, site, width: float):
-    xy = plate.site(site)
-    return lambda x: np.exp(-((x[0] - xy[0]) ** 2 + (x[1] - xy[1]) ** 2) / width**2)
-
-
-def find_stable_state(plate, *, initial: str = "search", amplitude: float = 0.05,
-                      bump_site: Any = "centre", bump_width: float = 0.3, rounds: int = 3,
-                      ramp_steps: int = 8, snes_options: dict | None = None,
-                      exhaustive: bool = False, log: Callable[[str], None] | None = None):
-    """Look for a stable equilibrium: Newton from the flat state, then down unstable modes.
-
-    1. Newton from ``w = Phi = 0`` (``initial = "flat"`` stops here), or from a Gaussian bump
-       of height ``amplitude`` at ``bump_site`` (``initial = "bump"``, then the search).
-    2. The search, while the state is unstable (at most ``rounds`` times): take its unstable
-       eigenmodes of the w-block of the Hessian (:func:`buckling_modes`), perturb the state
-       along each, both signs, by ``amplitude`` (max norm), and run Newton; keep the stable
-       result of lowest energy Pi, or else the least unstable of lowest Pi, and go on from it.
-       Unless ``exhaustive``, a round stops at its first stable result; from ``w = 0`` of a
-       problem symmetric under ``w -> -w`` (:func:`is_w_symmetric`) only the + sign is tried
-       (the - sign gives the mirror image).
-    3. ``initial = "shapes"``: Newton from ``Phi = 0`` and a set of typical buckled shapes
-       about ``bump_site`` (saddle, cone, cap, cone with a saddle far field, both signs;
-       height ``amplitude``, best about the expected deflection, 0.5 for the paper's
-       disclinations); keep the stable result of
-       lowest Pi, then the search from it if none is stable. Far above threshold this beats
-       small perturbations of the flat state, whose compressed Airy field sends Newton to
-       unstable stationary points (measured: all 22 disclination-growth cases at h = 0.2).
-    4. ``initial = "ramp"``: for sources far above their buckling threshold (the paper's
-       disclinations: the flat state has tens of unstable directions, and a small
-       perturbation of it lands on unstable stationary points) the strength goes up in
-       ``ramp_steps`` equal steps to the plate's strength; at each step Newton starts from the
-       previous state; the search runs while the state is still flat and unstable, and once
-       more at the end if the final state is unstable. Close to the threshold the buckling
-       mode is the softest unstable one, and the buckled branch is then followed.
-
-    Args:
-        plate: The :class:`~fvk_dolfinx.plate.FvKPlate` (its state is overwritten; its
-            strength is restored at the end).
-        initial: "search", "flat", "bump", "shapes" or "ramp".
-        amplitude: Size of the perturbations (a length, like w).
-        bump_site, bump_width: Where and how wide the bump is.
-        rounds: Largest number of search rounds (per ramp step).
-        ramp_steps: Steps of the ramp.
-        snes_options: Overrides of the Newton options.
-        exhaustive: Try every mode and sign of a round even after a stable result.
-        log: Called with progress lines (on every rank; print on rank 0 only).
-
-    Returns:
-        ``(state, info)``: the best state found and ``{"flat_stability", "rounds",
-        "newton_solves", "newton_iterations", "failed_solves", "eigenvalues"}``.
-    """
-    from fvk_dolfinx.newton import NewtonError
-
-    log = log or (lambda _m: None)
-    info = {"flat_stability": None, "rounds": 0, "newton_solves": 0, "newton_iterations": 0,
-            "failed_solves": 0, "eigenvalues": [], "strategy": initial}
-    plate.u.x.array[:] = 0.0
-    symmetric = is_w_symmetric(plate)
-    target = plate.lam
-
-    def attempt(u0: fem.Function | None, perturbation=None):
-        info["newton_solves"] += 1
-        try:
-            s = plate.solve(u0, perturbation=perturbation, amplitude=amplitude,
-                            snes_options=snes_options)
-        except NewtonError as e:
-            info["failed_solves"] += 1
-            info["newton_iterations"] += e.iterations
-            return None
-        info["newton_iterations"] += s.iterations
-        return s
-
-    def descend(state):
-        for r in range(rounds):
-            if state.stability == 0:
-                break
-            info["rounds"] += 1
-            k = state.stability
-            modes = [m for m in buckling_modes(plate, state, nev=min(k, 3)) if m[0] < 0]
-            info["eigenvalues"].append([m[0] for m in modes])
-            if not modes:
-                log("search: no negative eigenvalue of the reduced Hessian found; stopping")
-                break
-            best = None
-            # From w = 0 of a problem symmetric under w -> -w, +mode and -mode mirror each other.
-            mirrored = symmetric and state.max_abs_deflection() == 0.0
-            for i, (value, shape) in enumerate(modes):
-                for sign in (1.0,) if mirrored else (1.0, -1.0):
-                    s = attempt(_perturbed(plate, state, shape, sign * amplitude))
-                    if s is None:
-                        continue
-                    pi = s.energies()["pi"]
-                    log(f"search round {r + 1}: mode {i} (eigenvalue {value:.3e}) x {sign:+.0f}: "
-                        f"unstable directions {s.stability}, Pi = {pi:.6g}, max|w| = "
-                        f"{s.max_abs_deflection():.4g}")
-                    best = s if best is None else _better(s, best)
-                    if best.stability == 0 and not exhaustive:
-                        break
-                if best is not None and best.stability == 0 and not exhaustive:
-                    break
-            if best is None:
-                log("search: every perturbed Newton solve failed; stopping")
-                break
-            state = _better(best, state) if best.stability >= state.stability else best
-        return state
-
-    zero = plate.u.copy()
-    if initial == "ramp":
-        lams = [target * (i + 1) / ramp_steps for i in range(ramp_steps)]
-        plate.lam = lams[0]
-    state = attempt(zero)
-    if state is None and initial != "shapes":
-        plate.lam = target
-        raise RuntimeError("Newton does not converge from the flat state w = Phi = 0")
-    if state is not None:
-        info["flat_stability"] = state.stability
-        log(f"flat start{f' at strength {plate.lam:.4g}' if initial == 'ramp' else ''}: "
-            f"{state.iterations} Newton iterations, max|w| = {state.max_abs_deflection():.4g}, "
-            f"unstable directions: {state.stability}")
-    if initial == "bump":
-        bumped = attempt(zero, _bump(plate, bump_site, bump_width))
-        if bumped is not None:
-            log(f"bump start: max|w| = {bumped.max_abs_deflection():.4g}, unstable "
-                f"directions: {bumped.stability}")
-            state = _better(bumped, state)
-    if initial == "ramp":
-        state = descend(state)
-        for lam in lams[1:]:
-            plate.lam = lam
-            nxt = attempt(state.u)
-            if nxt is None:  # a smaller step from the last good state
-                plate.lam = 0.5 * (lam + state.lam)
-                mid = attempt(state.u)
-                plate.lam = lam
-                nxt = attempt(mid.u) if mid is not None else None
-            if nxt is None:
-                log(f"ramp: Newton fails at strength {lam:.4g}; stopping at {state.lam:.4g}")
-                break
-            # Search only to leave the flat branch; on a buckled branch, Newton follows it.
-            off_flat = nxt.max_abs_deflection() > 0.0
-            state = descend(nxt) if nxt.stability and not off_flat else nxt
-            log(f"ramp: strength {lam:.4g}: max|w| = {state.max_abs_deflection():.4g}, "
-                f"unstable directions {state.stability}")
-        if state.stability:
-            state = descend(state)
-        if abs(state.lam - target) > 1e-12 * max(1.0, abs(target)):
-            log(f"warning: the ramp stopped at strength {state.lam:.4g} < {target:.4g}")
-    elif initial == "shapes":
-        for name, shape in _typical_shapes(plate, bump_site).items():
-            if symmetric and name.endswith("-"):
-                continue  # the mirror image of the "+" shape's result
-            s = attempt(zero, shape)
-            if s is None:
-                continue
-            log(f"shape {name}: unstable directions {s.stability}, Pi = {s.energies()['pi']:.6g}, "
-                f"max|w| = {s.max_abs_deflection():.4g}")
-            state = s if state is None else _better(s, state)
-        if state is None:
-            plate.lam = target
-            raise RuntimeError("Newton converges neither from w = Phi = 0 nor from any of the "
-                               "typical shapes; try initial = \"ramp\"")
-        state = descend(state)
-    elif initial != "flat":
-        state = descend(state)
-    if state.stability != 0:
-        log(f"warning: no stable state found; returning one with {state.stability} unstable "
-            "directions")
-    # Leave the plate holding the returned state (what the summary reads).
-    plate.u.x.array[:] = state.u.x.array
-    plate.lam = state.lam
-    return state, info
-
-
-def _typical_shapes(plate, site) -> dict:
-    """Saddle, cone, cap and cone with a saddle far field about a site, both signs."""
-    o = plate.site(site)
-    x = plate.mesh.geometry.x
-    radius = plate.comm.allreduce(float(np.max(np.hypot(x[:, 0] - o[0], x[:, 1] - o[1]),
-                                                initial=0.0)), op=MPI.MAX)
-
-    def r(p):
-        return np.hypot(p[0] - o[0], p[1] - o[1])
-
-    def saddle(p):
-        return (p[0] - o[0]) ** 2 - (p[1] - o[1]) ** 2
-
-    def cone(p):
-        return np.sqrt(2.0) * radius - r(p)
-
-    base = {
-        "saddle": saddle,
-        "cone": cone,
-        "cap": lambda p: radius**2 - r(p) ** 2,
-        # A cone at the core with a saddle far field: a positive disclination screened by
-        # Lap Q > 0 (disclgrowth2_i) is stable only there (measured at h = 0.2).
-        "cone-saddle": lambda p: cone(p) + 0.5 * saddle(p),
-    }
-    shapes = {}
-    for name, f in base.items():
-        shapes[name + "+"] = f
-        shapes[name + "-"] = lambda p, f=f: -f(p)
-    return shapes
-
-
-def is_w_symmetric(plate) -> bool:
-    """Whether w -> -w maps solutions to solutions: no bending source (bending growth, fold
-    or dislocation lines, Omega_p, reference shape) among the plate's defects."""
-    from fvk_dolfinx import defects as df
-
-    for d in plate.defects:
-        if isinstance(d, df.BendingGrowth | df.FoldLine | df.ReferenceShape):
-            return False
-        if isinstance(d, df.PlasticDensities) and d.Omega_p is not None:
-            return False
-    return True
-
-
-def _better(a, b):
-    """The preferred of two states: fewer unstable directions, then lower Pi."""
-    ka, kb = a.stability, b.stability
-    if ka != kb:
-        return a if ka < kb else b
-    return a if a.energies()["pi"] <= b.energies()["pi"] else b
-
+from fvk_dolfinx.equilibria import (  # noqa: E402, F401
+    _better,
+    _bump,
+    _deflection_dofs,
+    _perturbed,
+    _SchurInverse,
+    _typical_shapes,
+    buckling_mode,
+    buckling_modes,
+    find_stable_state,
+    is_w_symmetric,
+)
 
 # --- numbers out ---------------------------------------------------------------------------------
 
@@ -1309,6 +1294,7 @@ def state_summary(state, probe_radius: float = 0.25) -> dict:
         "max_abs_w": base["max_abs_w"],
         "w_extreme": plate._signed_extreme(_owned_w(state)),
         "bending": base["bending"], "stretching": base["stretching"], "pi": base["pi"],
+        "energy_depends_on_mesh": base["energy_depends_on_mesh"],
         "stability": base["stability"], "newton_iterations": base["newton_iterations"],
         "lam": base["lam"],
         "slope_jumps": {c: state.slope_jump(c) for c in geo.curves},
@@ -1372,35 +1358,139 @@ class _Progress:
             print(f"[{self.name} {time.perf_counter() - self.t0:7.2f}s] {message}", flush=True)
 
 
+SHALLOW_LIMIT = 0.3  # max|w| above this fraction of the plate's diameter: not a shallow shell
+
+
+class SolveError(RuntimeError):
+    """No state to report: Newton or the continuation's corrector failed.
+
+    Attributes: ``reason`` (the solver's message), ``advice`` (what to try next)."""
+
+    def __init__(self, reason: str, advice: str):
+        self.reason, self.advice = reason, advice
+        super().__init__(f"{reason}\n{advice}")
+
+
+def _newton_advice(case: Case) -> str:
+    if case.continuation is not None:
+        return ("try: a smaller [continuation] ds or ds_max (now "
+                f"{case.continuation['ds']:g}, {case.continuation['ds_max']:g}), another mesh "
+                "size (--h), or more corrector iterations ([solver] snes = { snes_max_it = 100 })")
+    return ("try: [solver] initial = \"ramp\" (the strength raised in steps; now "
+            f"{case.solver['initial']!r}), a smaller [solver] strength (now "
+            f"{case.solver['strength']:g}), another mesh size (--h), or more Newton iterations "
+            "([solver] snes = { snes_max_it = 100 })")
+
+
+def _unstable_advice(case: Case, k: int) -> str:
+    head = (f"no stable state found: the state written has {k} unstable direction(s) "
+            f"(\"stable\": false in {case.name}.json); ")
+    if case.continuation is not None:
+        return head + ("try: switch_branch = true in [continuation], a smaller ds, or a run "
+                       "without [continuation] (the stable-state search)")
+    s = case.solver
+    return head + (f"try: a finer or coarser mesh (--h; now {case.h:g}), "
+                   if case.h else "try: ") + (
+        f"[solver] initial = \"shapes\" or \"ramp\" (now {s['initial']!r}), another "
+        "[solver] amplitude (now " + (f"{s['amplitude']:g}" if s["amplitude"] is not None
+                                      else "automatic") + "; about the expected max|w|), or more "
+        f"search_rounds (now {s['search_rounds']})")
+
+
+def _mesh_diameter(mesh) -> float:
+    """The largest distance between two mesh points: the largest width over 360 directions
+    (within 4e-5 relative; collective)."""
+    angles = np.linspace(0.0, np.pi, 360, endpoint=False)
+    dirs = np.column_stack([np.cos(angles), np.sin(angles)])
+    x = mesh.geometry.x[:, :2]
+    lo, hi = np.full(len(dirs), np.inf), np.full(len(dirs), -np.inf)
+    for i in range(0, len(x), 100_000):
+        proj = x[i:i + 100_000] @ dirs.T
+        lo, hi = np.minimum(lo, proj.min(axis=0)), np.maximum(hi, proj.max(axis=0))
+    # gathered, not allreduce(op=MIN): mpi4py's object MIN compares whole arrays (an error on
+    # one rank, a hang on the others)
+    lo = np.min(mesh.comm.allgather(lo), axis=0)
+    hi = np.max(mesh.comm.allgather(hi), axis=0)
+    return float(np.max(hi - lo))
+
+
+def _is_solver_failure(e: Exception) -> bool:
+    from fvk_dolfinx.newton import NewtonError
+
+    try:
+        from fvk_dolfinx.continuation import ContinuationError
+    except ImportError:  # pragma: no cover - the engine is part of the package
+        ContinuationError = NewtonError  # noqa: N806
+    # the search raises RuntimeError("Newton does not converge ...") when no start converges
+    return isinstance(e, NewtonError | ContinuationError) or (
+        type(e) is RuntimeError and "Newton" in str(e))
+
+
 def run_case(case: Case | str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD, *,
              output: str | os.PathLike | None = None, quiet: bool = False,
              h: float | None = None, pictures: bool | None = None,
-             fields: bool | None = None) -> dict:
+             fields: bool | None = None, overwrite: bool = False,
+             max_cells: int | None = None, resume: bool = False) -> dict:
     """Run a case: mesh, plate, stable state (or continuation), files (collective).
+
+    Before any meshing the output folder is made and test-written
+    (:func:`fvk_dolfinx.io.check_output_folder`) and the cell count estimated.
 
     Args:
         case: A :class:`Case` or the path of a case file.
         comm: Communicator.
-        output: Output folder (default ``output/NAME``).
+        output: Output folder (default ``output/NAME``); it must be empty unless
+            ``overwrite`` (then the earlier run's files are removed first) or ``resume``.
         quiet: No progress lines.
-        h: Override of the mesh size.
+        h: Override of the mesh size (not for a mesh file).
         pictures, fields: Overrides of ``[output]``.
+        overwrite: Replace an earlier run in ``output``.
+        max_cells: Override of ``[geometry] max_cells``.
+        resume: Continue the ``[continuation]`` path from its checkpoint in ``output``.
 
     Returns:
-        The summary (also written to ``OUTPUT/NAME.json``).
+        The summary (also written to ``OUTPUT/NAME.json``); ``stable`` (no unstable
+        direction), ``shallow`` (max|w| <= ``SHALLOW_LIMIT`` x the plate's diameter).
+
+    Raises:
+        CaseError: bad case (or override); OutputFolderError: an output folder that cannot
+        take the files (before meshing); SolveError: Newton failed, with what to try.
     """
-    from fvk_dolfinx.io import write_fields, write_json
+    from fvk_dolfinx.io import (
+        OutputFolderError,
+        check_output_folder,
+        clear_earlier_run,
+        write_fields,
+        write_json,
+    )
 
     if not isinstance(case, Case):
         case = load_case(case)
     if h is not None:
         case = case.with_h(h)
+    if max_cells is not None:
+        case = case.with_max_cells(max_cells)
+    if resume and case.continuation is None:
+        raise CaseError([("continuation", None, "resume needs a [continuation] table: only a "
+                          "continuation path has a checkpoint to go on from")], case.source)
     out_dir = pathlib.Path(output if output is not None else pathlib.Path("output") / case.name)
+    check_output_folder(comm, out_dir, case.name, overwrite=overwrite or resume)
     log = _Progress(comm, quiet, case.name)
+    if resume:
+        checkpoint = out_dir / f"{case.name}_path_checkpoint.json"
+        if not comm.bcast(checkpoint.is_file() if comm.rank == 0 else None, root=0):
+            raise OutputFolderError(f"nothing to resume: {str(checkpoint)!r} does not exist; "
+                                    f"start the path with 'run {case.source}' first")
+    elif overwrite:
+        removed = clear_earlier_run(comm, out_dir, case.name)
+        if removed:
+            log(f"overwrite: removed {len(removed)} file(s) of the earlier run in {out_dir}")
     times: dict[str, float] = {}
     t = time.perf_counter()
-    log(f"{case.title}: meshing ({case.geometry['builder']}"
-        + (f", h = {case.h:g}" if case.h else "") + f", {comm.size} rank(s))")
+    n_cells = case.cells_estimate
+    log(f"{case.title}: meshing " + (f"~{n_cells:.0f} cells " if n_cells else "")
+        + f"({case.geometry['builder']}" + (f", h = {case.h:g}" if case.h else "")
+        + f", {comm.size} rank(s))")
     geo = build_geometry(case, comm)
     times["mesh"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -1411,18 +1501,41 @@ def run_case(case: Case | str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD, *,
     t = time.perf_counter()
     continuation = None
     s = case.solver
-    if case.continuation is not None:
-        state, info, continuation = _run_continuation(case, plate, out_dir, log)
-    else:
-        state, info = find_stable_state(
-            plate, initial=s["initial"], amplitude=s["amplitude"], bump_site=s["bump_site"],
-            bump_width=s["bump_width"], rounds=s["search_rounds"], ramp_steps=s["ramp_steps"],
-            snes_options=s["snes"] or None, log=log)
+    try:
+        if case.continuation is not None:
+            state, info, continuation = _run_continuation(case, plate, out_dir, log, resume)
+        else:
+            state, info = find_stable_state(
+                plate, initial=s["initial"], amplitude=s["amplitude"], bump_site=s["bump_site"],
+                bump_width=s["bump_width"], rounds=s["search_rounds"], ramp_steps=s["ramp_steps"],
+                snes_options=s["snes"] or None, log=log)
+            if case.refinement is not None:  # [refinement]: graded meshes (issue 15)
+                from fvk_dolfinx.adaptivity import refine_case
+
+                geo, plate, state, info["refinement"] = refine_case(case, geo, plate, state, log)
+    except Exception as e:
+        if not _is_solver_failure(e):
+            raise
+        raise SolveError(f"{case.name}: {e}", _newton_advice(case)) from e
     times["solve"] = time.perf_counter() - t
     numbers = state_summary(state, case.output["probe_radius"])
+    try:  # configurational forces -dPi/dx_o on the point defects (issue 11, fvk_dolfinx.forces)
+        numbers["defect_forces"] = state.defect_forces()
+    except (ValueError, NotImplementedError) as e:  # raised on every rank alike
+        numbers["defect_forces"] = f"not computed: {e}"
+    diameter = _mesh_diameter(plate.mesh)
+    stable = numbers["stability"] == 0
+    shallow = numbers["max_abs_w"] <= SHALLOW_LIMIT * diameter
     log(f"state: max|w| = {numbers['max_abs_w']:.5g}, Pi = {numbers['pi']:.6g}, unstable "
         f"directions {numbers['stability']}"
         + "".join(f", slope jump [{c}] = {v:.4g}" for c, v in numbers["slope_jumps"].items()))
+    advice = None if stable else _unstable_advice(case, numbers["stability"])
+    if advice:
+        log("warning: " + advice)
+    if not shallow:
+        log(f"warning: max|w| = {numbers['max_abs_w']:.4g} is more than {SHALLOW_LIMIT:g} x the "
+            f"plate's diameter {diameter:.4g}: far outside the shallow-shell (small-slope) "
+            "regime of the FvK equations (\"shallow\": false in the JSON)")
     t = time.perf_counter()
     files = []
     do_fields = case.output["fields"] if fields is None else fields
@@ -1436,12 +1549,15 @@ def run_case(case: Case | str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD, *,
         files.append(plotting.plot_figure(state, out_dir / f"{case.name}.png", title=title).name)
         files.append(plotting.plot_deflection(state, out_dir / f"{case.name}_w.png",
                                               title=title).name)
+    if case.continuation is not None:
+        files += comm.bcast(_path_files(out_dir, case.name) if comm.rank == 0 else None, root=0)
     times["output"] = time.perf_counter() - t
     summary = {
         "name": case.name, "title": case.title, "figure": case.figure, "claim": case.claim,
         "source": case.source, "ranks": comm.size, "h": case.h, "degree": plate.degree,
         "dofs": ndofs, "material": case.material, "defects": case.defects,
-        "pins": list(case.pins), **numbers,
+        "pins": list(case.pins), "stable": stable, "shallow": shallow, "diameter": diameter,
+        **numbers, "advice": advice,
         "search": info, "continuation": continuation,
         "wall_time": {**times, "total": sum(times.values())},
         "files": files + [f"{case.name}.json"],
@@ -1451,9 +1567,20 @@ def run_case(case: Case | str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD, *,
     return summary
 
 
-def _run_continuation(case: Case, plate, out_dir: pathlib.Path, log):
+def _path_files(out_dir: pathlib.Path, name: str) -> list[str]:
+    """The continuation engine's files of a case (tables, diagrams, checkpoints, states)."""
+    pats = (f"{name}_path.*", f"{name}_path_*", f"{name}_branch.*", f"{name}_branch_*")
+    return sorted({p.name for pat in pats for p in out_dir.glob(pat)})
+
+
+def _run_continuation(case: Case, plate, out_dir: pathlib.Path, log, resume: bool = False):
     """Continuation in the strength from ``start`` to ``target``; branch switch at the first
-    bifurcation. Returns (final state, search info, path info)."""
+    bifurcation. Returns (final state, search info, path info).
+
+    With ``resume``, the path (``NAME_path``) goes on from its checkpoint in ``out_dir``
+    (:meth:`~fvk_dolfinx.continuation.Continuation.resume`; at once done if it had stopped on
+    the target); the branch (``NAME_branch``) from its checkpoint if it had started, else it
+    is started from the path's first bifurcation as in a fresh run."""
     try:
         from fvk_dolfinx.continuation import Continuation, Settings
     except ImportError as e:  # the engine is missing in this installation
@@ -1467,22 +1594,32 @@ def _run_continuation(case: Case, plate, out_dir: pathlib.Path, log):
     plate.u.x.array[:] = 0.0
     engine = Continuation(plate, out_dir, name=f"{case.name}_path", settings=settings,
                           verbosity=0 if log.quiet else 1)
-    u0 = plate.create_state()
-    u0.set(0.0)
-    log(f"continuation in the strength from {c['start']:g} to {c['target']:g}")
-    result = engine.run(u0=u0, lam0=c["start"], direction=direction, lam_target=c["target"],
-                        max_steps=c["max_steps"])
+    if resume:
+        log(f"resuming the continuation from {engine.checkpoint_path.name}")
+        result = engine.resume(lam_target=c["target"], max_steps=c["max_steps"])
+    else:
+        u0 = plate.create_state()
+        u0.set(0.0)
+        log(f"continuation in the strength from {c['start']:g} to {c['target']:g}")
+        result = engine.run(u0=u0, lam0=c["start"], direction=direction,
+                            lam_target=c["target"], max_steps=c["max_steps"])
     info = {"path": result.csv_path.name, "diagram": result.png_path.name, "status": result.status,
             "points": len(result.points), "bifurcations": [p.lam for p in result.bifurcations],
             "folds": [p.lam for p in result.folds], "branch": None}
     final_u, final_lam = result.u, result.lam
     if c["switch_branch"] and result.bifurcations:
         first = result.bifurcations[0]
-        log(f"switching branch at the bifurcation lam = {first.lam:.6g}")
-        start = engine.switch_branch(first, sign=1)
         branch = Continuation(plate, out_dir, name=f"{case.name}_branch", settings=settings,
                               verbosity=0 if log.quiet else 1)
-        res2 = branch.run(start=start, lam_target=c["target"], max_steps=c["max_steps"])
+        started = resume and plate.comm.bcast(
+            branch.checkpoint_path.is_file() if plate.comm.rank == 0 else None, root=0)
+        if started:
+            log(f"resuming the branch from {branch.checkpoint_path.name}")
+            res2 = branch.resume(lam_target=c["target"], max_steps=c["max_steps"])
+        else:
+            log(f"switching branch at the bifurcation lam = {first.lam:.6g}")
+            start = engine.switch_branch(first, sign=1)
+            res2 = branch.run(start=start, lam_target=c["target"], max_steps=c["max_steps"])
         info["branch"] = {"path": res2.csv_path.name, "status": res2.status,
                           "points": len(res2.points)}
         final_u, final_lam = res2.u, res2.lam

@@ -1,36 +1,155 @@
-"""Every DOLFINx-version-specific call in one place (written against DOLFINx 0.9).
+"""Every DOLFINx-version-specific call in one place: DOLFINx 0.9 (Debian 13) to 0.11.
 
-Later versions change a few signatures (gmshio returns a MeshData object from 0.10); adapt here
-and nowhere else.
+The package supports the DOLFINx releases in :data:`SUPPORTED` (tested on 0.9 and 0.11, see
+docs/VERSIONS.md) and refuses any other at import. Each function below hides one call whose
+name, signature or return value changed between them, with the version test inside; the rest
+of the package calls these and never tests versions itself. Where both versions allow it the
+code uses the 0.11 idiom (a vector made from a function space, not a form).
+
+Changes from 0.9 to 0.10/0.11 handled here:
+
+* ``dolfinx.io.gmshio`` became ``dolfinx.io.gmsh``, and ``model_to_mesh``/``read_from_msh``
+  return a ``MeshData`` named tuple instead of (mesh, cell_tags, facet_tags).
+* ``fem.petsc.create_vector`` takes function spaces, not forms (0.9: forms only).
+* ``fem.petsc.LinearProblem`` needs a ``petsc_options_prefix`` (0.9: no such argument).
+* ``mesh.create_cell_partitioner`` needs the most cells per facet (0.9: no such argument).
+* ``FiniteElement.interpolation_points`` is a property (0.9: a method).
+* ``FunctionSpace.collapse`` maps dofs by a list of arrays, one per cell type (0.9: a flat
+  list of ints); silently wrong as an index, so it is unified here.
 """
+
+from __future__ import annotations
+
+import re
 
 from mpi4py import MPI
 
 import dolfinx
-from dolfinx.io import gmshio
+import dolfinx.fem.petsc
+import numpy as np
 
-DOLFINX_VERSION = tuple(int(x) for x in dolfinx.__version__.split(".")[:2])
+SUPPORTED = ((0, 9), (0, 11))  # first and last supported (major, minor), both inclusive
+
+
+def parse_version(text: str) -> tuple[int, int]:
+    """'0.11.0.post0' -> (0, 11): the major and minor numbers of a DOLFINx version string."""
+    match = re.match(r"(\d+)\.(\d+)", text)
+    if match is None:
+        raise ImportError(f"fvk_dolfinx cannot read the DOLFINx version {text!r}")
+    return int(match.group(1)), int(match.group(2))
+
+
+def supported_range() -> str:
+    """The supported DOLFINx releases in words, e.g. '0.9 to 0.11'."""
+    (a, b), (c, d) = SUPPORTED
+    return f"{a}.{b} to {c}.{d}"
+
+
+def require_supported(text: str) -> tuple[int, int]:
+    """Refuse a DOLFINx version outside :data:`SUPPORTED`, naming found and supported versions.
+
+    Args:
+        text: The version string (``dolfinx.__version__``).
+
+    Returns:
+        (major, minor) of a supported version.
+
+    Raises:
+        ImportError: The version is not supported.
+    """
+    version = parse_version(text)
+    if not SUPPORTED[0] <= version <= SUPPORTED[1]:
+        raise ImportError(
+            f"fvk_dolfinx supports DOLFINx {supported_range()}, but found DOLFINx {text} "
+            f"({dolfinx.__file__}). Install a supported DOLFINx (Debian 13: 0.9, Debian "
+            "unstable: 0.11; see README.md, or run through ./fvk-env)")
+    return version
+
+
+DOLFINX_VERSION = require_supported(dolfinx.__version__)
+
+
+def _gmsh_module():
+    """The DOLFINx module that turns gmsh models into meshes (renamed in 0.10)."""
+    if DOLFINX_VERSION >= (0, 10):
+        from dolfinx.io import gmsh as module
+    else:
+        from dolfinx.io import gmshio as module
+    return module
+
+
+def _mesh_and_tags(result):
+    """(mesh, cell_tags, facet_tags) from gmsh's result (a MeshData tuple from 0.10)."""
+    if DOLFINX_VERSION >= (0, 10):
+        return result.mesh, result.cell_tags, result.facet_tags
+    return tuple(result)
 
 
 def shared_facet_partitioner():
     """A mesh partitioner whose ghost layer holds every cell sharing a facet with an owned one.
 
-    Interior-facet integrals (the C0 interior penalty terms) need it in parallel.
+    Interior-facet integrals (the C0 interior penalty terms) need it in parallel. From 0.10 the
+    partitioner also takes the most cells a facet joins: 2 on the manifold meshes used here.
     """
-    return dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet)
+    mode = dolfinx.mesh.GhostMode.shared_facet
+    if DOLFINX_VERSION >= (0, 10):
+        return dolfinx.mesh.create_cell_partitioner(mode, 2)
+    return dolfinx.mesh.create_cell_partitioner(mode)
 
 
 def model_to_mesh(model, comm: MPI.Comm, rank: int = 0, gdim: int = 2):
     """gmsh model on `rank` -> (mesh, cell_tags, facet_tags), ghosted by shared facets."""
-    mesh, cell_tags, facet_tags = gmshio.model_to_mesh(
-        model, comm, rank, gdim=gdim, partitioner=shared_facet_partitioner()
-    )
-    return mesh, cell_tags, facet_tags
+    return _mesh_and_tags(_gmsh_module().model_to_mesh(
+        model, comm, rank, gdim=gdim, partitioner=shared_facet_partitioner()))
 
 
 def read_msh(path: str, comm: MPI.Comm, rank: int = 0, gdim: int = 2):
     """.msh file read on `rank` -> (mesh, cell_tags, facet_tags), ghosted by shared facets."""
-    mesh, cell_tags, facet_tags = gmshio.read_from_msh(
-        str(path), comm, rank, gdim=gdim, partitioner=shared_facet_partitioner()
-    )
-    return mesh, cell_tags, facet_tags
+    return _mesh_and_tags(_gmsh_module().read_from_msh(
+        str(path), comm, rank, gdim=gdim, partitioner=shared_facet_partitioner()))
+
+
+def create_vector(V):
+    """A ghosted PETSc vector with the layout of the function space `V` (not zeroed).
+
+    Args:
+        V: A (possibly mixed) function space, e.g. ``form.function_spaces[0]`` of a linear form.
+    """
+    if DOLFINX_VERSION >= (0, 10):
+        return dolfinx.fem.petsc.create_vector(V)
+    return dolfinx.la.create_petsc_vector(V.dofmap.index_map, V.dofmap.index_map_bs)
+
+
+def linear_problem(a, L, bcs, petsc_options: dict, prefix: str):
+    """A ``dolfinx.fem.petsc.LinearProblem`` with PETSc options under the option `prefix`.
+
+    Args:
+        a: Bilinear UFL form.
+        L: Linear UFL form.
+        bcs: Dirichlet conditions.
+        petsc_options: PETSc options of the KSP (e.g. ``{"ksp_type": "preonly"}``).
+        prefix: Options prefix (0.10 and later require one; 0.9 has none and ignores it).
+    """
+    if DOLFINX_VERSION >= (0, 10):
+        return dolfinx.fem.petsc.LinearProblem(
+            a, L, bcs=bcs, petsc_options=petsc_options, petsc_options_prefix=prefix)
+    return dolfinx.fem.petsc.LinearProblem(a, L, bcs=bcs, petsc_options=petsc_options)
+
+
+def interpolation_points(V):
+    """The reference points at which `V`'s element interpolates (for ``fem.Expression``)."""
+    points = V.element.interpolation_points
+    return points() if callable(points) else points
+
+
+def collapse(space):
+    """(collapsed space, its dofs in the parent space) of a subspace, the dofs a 1D int32 array.
+
+    0.11 returns one dof map per cell type (a list of one array on these single-cell-type
+    meshes), 0.9 a flat list; indexing an array with the former picks a 2D block.
+    """
+    V, dofs = space.collapse()
+    dofs = np.asarray(dofs, dtype=np.int32)
+    if dofs.ndim == 2:  # 0.11: one row per cell type
+        (dofs,) = dofs
+    return V, dofs

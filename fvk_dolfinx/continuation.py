@@ -34,8 +34,11 @@ Files in `output_dir` for a path called NAME (all written by rank 0 or collectiv
   committed atomically (the json is written to a temporary name and renamed last);
 - NAME_point_R.dat: the state at each located bifurcation (R is its CSV row);
 - NAME.png: the bifurcation diagram, at the end of the run (also after a failure).
-A resumed run (`Continuation.resume`) must use the same number of ranks as the run that wrote
-the files (state files hold vectors in the problem's parallel dof order).
+The checkpoint records the number of ranks, the state's global size and the problem's
+`checkpoint_layout()` (a plate's: mesh fingerprint, degree, dof counts); `Continuation.resume`
+refuses a mismatch at once, saying what differs. The number of ranks may differ only if the
+problem's state files do not depend on the partition (a plate's do not: its states are written
+by dof coordinates); others hold vectors in the problem's parallel dof order.
 """
 
 from __future__ import annotations
@@ -92,6 +95,10 @@ class ContinuationProblem(Protocol):
             inertia of J. With it, and a MUMPS LDL^T solver with ICNTL(24) = ICNTL(13) = 1, the
             count at a new point comes from the factor of its tangent solve (one factorisation
             fewer per step); `stability` is still called where no such factor is at hand.
+        checkpoint_layout() -> dict: JSON-ready numbers that identify the discretisation (e.g.
+            a mesh fingerprint), recorded in checkpoints and compared on `resume`. With the key
+            "partition_independent": True the problem's state files may be read with another
+            number of ranks; otherwise `resume` refuses a different rank count.
     """
 
     comm: MPI.Comm
@@ -862,12 +869,14 @@ class Continuation:
         files = {"state": f"{self.name}_state_{k}.dat", "tangent": f"{self.name}_tangent_{k}.dat"}
         self.problem.write_state(u, lam, str(self.output_dir / files["state"]))
         self.problem.write_state(tu, tlam, str(self.output_dir / files["tangent"]))
+        layout = self._layout()
 
         def commit():
             old = self._read_json() if self.checkpoint_path.exists() else None
             tmp = str(self.checkpoint_path) + ".tmp"
             with open(tmp, "w") as f:
-                json.dump(state | files | {"functionals": self._names}, f, indent=1)
+                json.dump(state | files | {"functionals": self._names, "layout": layout}, f,
+                          indent=1)
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, self.checkpoint_path)
@@ -881,6 +890,33 @@ class Continuation:
     def _read_json(self) -> dict:
         with open(self.checkpoint_path) as f:
             return json.load(f)
+
+    def _layout(self) -> dict:
+        """What a checkpoint must match to be resumed: ranks, state size, the problem's own
+        fingerprint (collective)."""
+        own = getattr(self.problem, "checkpoint_layout", None)
+        return {"ranks": self.comm.size, "state_size": self._size} | (own() if own else {})
+
+    def _check_layout(self, saved: dict | None) -> None:
+        """Refuse to resume a checkpoint written for another layout (before reading states)."""
+        if saved is None:  # written before layouts were recorded: nothing to compare
+            self._log(f"warning: {self.checkpoint_path.name} records no layout (ranks, sizes, "
+                      "mesh); resuming unchecked")
+            return
+        now = self._layout()
+        keys = [k for k in sorted(set(saved) | set(now)) if k != "partition_independent"]
+        if saved.get("partition_independent") and now.get("partition_independent"):
+            keys.remove("ranks")
+        differ = [k for k in keys if saved.get(k) != now.get(k)]
+        if differ:
+            raise ValueError(
+                f"cannot resume {self.checkpoint_path}: it was written for another "
+                + ("number of ranks or " if "ranks" in differ else "") + "discretisation ("
+                + "; ".join(f"{k}: checkpoint {saved.get(k)!r}, now {now.get(k)!r}"
+                            for k in differ)
+                + "). Resume with the run's mesh, degree"
+                + (f" and mpirun -n {saved['ranks']}" if "ranks" in differ else "")
+                + ", or start the path again")
 
     # -- the path --------------------------------------------------------------------------------
     def run(
@@ -947,13 +983,18 @@ class Continuation:
         max_steps: int | None = None,
         max_special: int | None = None,
     ) -> ContinuationResult:
-        """Continue the path from its last committed step (same number of ranks as before).
+        """Continue the path from its last committed step.
+
+        Refused (ValueError, before any state is read) if the checkpoint was written for
+        another discretisation, or another number of ranks unless the problem's state files
+        are partition independent (see `ContinuationProblem.checkpoint_layout`).
 
         Rows the interrupted run appended after its last checkpoint are dropped from the CSV
         (they are computed again). The stop criteria count from the path's start.
         """
         self._check_stops(lam_target, max_steps, max_special)
         state = self._on_root(self._read_json)
+        self._check_layout(state.get("layout"))
         self._names = state["functionals"]
         points = self._on_root(lambda: self._trim_table(state["rows"]))
         u, lam = self.problem.read_state(str(self.output_dir / state["state"]))

@@ -1,9 +1,9 @@
 """Defects and metric anomalies, named in the paper's terms (SPEC §4).
 
-Each source is a small frozen dataclass. A :class:`~fvk_dolfinx.plate.FvKPlate` asks it for
-its contribution through four optional hooks, all evaluated at unit *load* and scaled by the
-plate's strength parameter ``lam`` (``plate.strength``, one number for the whole list, which is
-what continuation varies):
+Each source is a small dataclass (frozen, except the sites of point defects). A
+:class:`~fvk_dolfinx.plate.FvKPlate` asks it for its contribution through four optional
+hooks, all evaluated at unit *load* and scaled by the plate's strength parameter ``lam``
+(``plate.strength``, one number for the whole list, which is what continuation varies):
 
 - ``energy(plate)``: a UFL form added to Pi (it writes ``plate.strength`` itself, since some
   sources are quadratic in it);
@@ -14,16 +14,26 @@ what continuation varies):
 - ``reference_shape(plate)``: a shallow-shell reference shape ``w0``.
 
 Sites are a geometry's point names or coordinates ``(x, y)``; curves and regions are names.
+Point defects (:class:`WedgeDisclination`, :class:`EdgeDislocation`) take an optional
+``core_radius``: the Dirac becomes the Gaussian :func:`core_kernel`, and the energies then
+converge under mesh refinement (docs/derivations/cores.md).
 """
 
 from __future__ import annotations
 
 import math
+import warnings
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import dolfinx
 import numpy as np
 import ufl
+from dolfinx import fem
 
 __all__ = [
     "BendingGrowth",
@@ -40,6 +50,12 @@ __all__ = [
     "StretchingGrowth",
     "TwistDisclination",
     "WedgeDisclination",
+    "core_kernel",
+    "cored_dipole_interaction",
+    "cored_disclination_energy",
+    "cored_dislocation_energy",
+    "core_refinement",
+    "energy_mesh_dependence",
 ]
 
 
@@ -95,23 +111,212 @@ def _field(value, plate):
     return value
 
 
-@dataclass(frozen=True)
-class WedgeDisclination(Defect):
-    """Wedge disclination ``Theta = angle * delta_o`` at a site.
+# --- finite cores ---------------------------------------------------------------------------
+# The kernel must be sampled well: quadrature of degree 2 k + CORE_QUADRATURE_EXTRA on cells no
+# larger than r_c / CORE_CELLS_PER_RADIUS near the site (docs/derivations/cores.md, measured).
+CORE_QUADRATURE_EXTRA = 4
+CORE_CELLS_PER_RADIUS = 4.0
+CORE_REFINE_EXTENT = 2.5  # the refined zone: within 2.5 r_c (the kernel's charge beyond: 2e-3)
+CORE_MASS_TOL = 1e-3  # refuse a core that loses more of its charge (boundary or quadrature)
+
+
+def core_kernel(x, site, core_radius):
+    """The Gaussian core ``g_rc(x - o) = exp(-|x - o|^2 / r_c^2) / (pi r_c^2)``, ``int g = 1``.
+
+    Args:
+        x: the SpatialCoordinate.
+        site: the centre o (a 2-vector Constant, or numbers).
+        core_radius: r_c (a Constant or a number).
+
+    Its second moment is ``int |x|^2 g = r_c^2``; 99.8% of its charge lies within 2.5 r_c.
+    A Gaussian keeps the flat energies in closed form (docs/derivations/cores.md) and is
+    smooth, so that quadrature converges fast on cells of size ~ r_c / 4.
+    """
+    r2 = (x[0] - site[0]) ** 2 + (x[1] - site[1]) ** 2
+    return ufl.exp(-r2 / core_radius**2) / (math.pi * core_radius**2)
+
+
+def _named_sites(defects) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for d in defects:
+        rc = getattr(d, "core_radius", None)
+        if rc is not None and isinstance(getattr(d, "site", None), str):
+            out[d.site] = min(rc, out.get(d.site, rc))
+    return out
+
+
+def core_refinement(defects, refine=None, cells_per_radius: float = CORE_CELLS_PER_RADIUS,
+                    extent: float = CORE_REFINE_EXTENT) -> dict[str, tuple[float, float]]:
+    """A geometry's ``refine`` table that resolves the cores of the defects at named sites.
+
+    Size ``r_c / cells_per_radius`` within ``extent * r_c`` of each named site of a cored
+    defect (then graded to h), merged with ``refine`` (the finer size and the larger radius
+    win). Sites given as coordinates are not mesh points: refine around them yourself.
+    """
+    out = {k: tuple(v) for k, v in dict(refine or {}).items()}
+    for name, rc in _named_sites(defects).items():
+        h_local, radius = rc / cells_per_radius, extent * rc
+        if name in out:
+            h_local, radius = min(h_local, out[name][0]), max(radius, out[name][1])
+        out[name] = (h_local, radius)
+    return out
+
+
+def energy_mesh_dependence(defects) -> str | None:
+    """Why the energies of a plate with these defects depend on the mesh (None: they do not).
+
+    A Dirac edge dislocation's stretching energy grows like ``(E c^2/8 pi) ln(1/h)``
+    (measured: 0.94 to 1.10 times that per halving of h, flat and buckled); a ``core_radius``
+    makes it converge. A Dirac wedge disclination's energies are finite in FvK theory (flat:
+    ``E Om^2 R^2 / 32 pi``; a buckled cone stays flat at its tip, where bending would cost
+    more than stretching), and converge without a core.
+    """
+    reasons = [f"Dirac edge dislocation at {d.site!r}: the stretching energy grows like "
+               "(E c^2/8 pi) ln(1/h); set core_radius to converge"
+               for d in defects if isinstance(d, EdgeDislocation) and d.core_radius is None]
+    return "; ".join(reasons) or None
+
+
+def core_resolution(plate, site: np.ndarray, core_radius: float) -> float:
+    """Largest diameter of the cells near a core (collective): those within 2 r_c of the site,
+    or touching that disc, or containing the site."""
+    msh = plate.mesh
+    tdim = msh.topology.dim
+    cells = np.arange(msh.topology.index_map(tdim).size_local, dtype=np.int32)
+    diam = dolfinx.cpp.mesh.h(msh._cpp_object, tdim, cells)
+    mid = dolfinx.mesh.compute_midpoints(msh, tdim, cells)
+    dist = np.hypot(mid[:, 0] - site[0], mid[:, 1] - site[1])
+    near = dist < 2.0 * core_radius + diam
+    local = float(diam[near].max()) if np.any(near) else 0.0
+    return plate.comm.allreduce(local, op=MPI.MAX)
+
+
+class _CoredPoint(Defect):
+    """A point defect whose Dirac may be spread over a Gaussian core (see :func:`core_kernel`).
+
+    The site of a cored defect enters the forms as a Constant; each plate built with the
+    defect keeps one, and assigning ``site`` updates them all (and checks the mesh again).
+    """
+
+    def _check_core(self, owner: str):
+        rc = self.core_radius
+        if rc is not None and not (isinstance(rc, int | float) and math.isfinite(rc) and rc > 0):
+            raise ValueError(f"{owner}: core_radius = {rc!r} is not allowed; it must be a "
+                             "number > 0 (or None for a Dirac)")
+        object.__setattr__(self, "_links", [])  # (weakref to a plate, site Constant or None)
+
+    def __setattr__(self, name, value):
+        if name == "site" and self.__dict__.get("_links"):
+            self._move(value)
+        object.__setattr__(self, name, value)
+
+    def _link(self, plate, constant, mass=None):
+        self._links[:] = [k for k in self._links if k[0]() is not None and k[0]() is not plate]
+        self._links.append((weakref.ref(plate), constant, mass))
+
+    def _move(self, site):
+        for ref, constant, mass in self._links:
+            plate = ref()
+            if plate is None:
+                continue
+            if constant is None:
+                raise ValueError(f"{type(self).__name__}: a Dirac defect cannot move once a plate "
+                                 "is built with it (its source is assembled at the site); give it "
+                                 "a core_radius, or build a new plate")
+            xy = plate.site(site)
+            old = constant.value.copy()
+            constant.value[:] = xy[:2]
+            try:
+                self._check_mesh(plate, xy, mass, stacklevel=4)  # the caller's assignment
+            except ValueError:
+                constant.value[:] = old
+                raise
+
+    def _core(self, plate):
+        """(kernel, measure) on this plate; records the site Constant so that it can move."""
+        xy = plate.site(self.site)
+        site = fem.Constant(plate.mesh, np.asarray(xy[:2], dtype=PETSc.ScalarType))
+        rc = plate.constant(self.core_radius)
+        g = core_kernel(plate.x, site, rc)
+        # the plate's source measure (one subdomain_data per integral type), finer quadrature
+        dxc = plate.dx().reconstruct(metadata={
+            "quadrature_degree": 2 * plate.degree + CORE_QUADRATURE_EXTRA})
+        mass = fem.form(g * dxc)
+        self._check_mesh(plate, xy, mass, stacklevel=6)  # the caller's FvKPlate(...)
+        self._link(plate, site, mass)
+        return g, dxc
+
+    def _check_mesh(self, plate, xy, mass_form, stacklevel=2):
+        """Refuse a mesh that cannot resolve the core, or a core cut by the boundary
+        (collective; the kernel's site must already be at ``xy``)."""
+        rc = self.core_radius
+        owner = f"{type(self).__name__} at ({xy[0]:.6g}, {xy[1]:.6g})"
+        h_near = core_resolution(plate, xy, rc)
+        if h_near > rc:
+            raise ValueError(
+                f"{owner}: core_radius = {rc:g} is smaller than the cells "
+                f"near the site (diameter {h_near:.3g}); refine there to <= r_c / "
+                f"{CORE_CELLS_PER_RADIUS:g} (make the site a named point of the geometry and "
+                f"refine = {{name: ({rc / CORE_CELLS_PER_RADIUS:.3g}, "
+                f"{CORE_REFINE_EXTENT * rc:.3g})}}, see defects.core_refinement) or take a "
+                "larger core_radius")
+        if h_near > 2.0 * rc / CORE_CELLS_PER_RADIUS and plate.comm.rank == 0:
+            warnings.warn(f"{owner}: cells of diameter {h_near:.3g} near a "
+                          f"core of radius {rc:g}; energies are accurate from about r_c / "
+                          f"{CORE_CELLS_PER_RADIUS:g}", stacklevel=stacklevel)
+        mass = plate.comm.allreduce(fem.assemble_scalar(mass_form), op=MPI.SUM)
+        if abs(mass - 1.0) > CORE_MASS_TOL:
+            raise ValueError(
+                f"{owner}: only {mass:.4f} of the core's charge lies in the "
+                f"plate (core_radius = {rc:g}); the core is cut by the boundary (keep the site "
+                f"at least {CORE_REFINE_EXTENT:g} r_c inside) or under-resolved")
+
+
+@dataclass(eq=True)
+class WedgeDisclination(_CoredPoint):
+    """Wedge disclination ``Theta = angle * delta_o`` at a site, or spread over a core.
 
     The paper's hexagonal-lattice disclinations have ``angle = s pi/3``: ``s = +1`` (Theta > 0,
     a "negative" disclination) buckles into a saddle, ``s = -1`` into a cone.
-    Energy term: ``-angle * Phi(o)``.
+    Energy term: ``-angle * Phi(o)``; with ``core_radius`` r_c, ``-angle * int g_rc(x - o) Phi``
+    with the Gaussian core :func:`core_kernel` (``int g = 1``: the same total charge).
+
+    ``site`` is a plain attribute: with a core, assigning it moves the defect in every plate
+    built with it (the site is a Constant of the forms: no recompilation); a Dirac defect
+    cannot be moved after a plate is built (ValueError).
+
+    Args:
+        site: A point name of the geometry (a mesh vertex) or coordinates ``(x, y)`` [l].
+        angle: The Frank angle Omega [rad] of ``Theta = Omega delta_o``, which enters the
+            first FvK equation as ``-Theta``: > 0 a saddle, < 0 a cone (``s pi/3`` for the
+            paper's ``s``).
+        core_radius: None for a Dirac, or the radius r_c [l] of a Gaussian core (resolve it:
+            cells near the site of at most r_c / CORE_CELLS_PER_RADIUS).
+
+    Example::
+
+        WedgeDisclination("centre", angle=-math.pi / 3)   # s = -1: a cone
     """
 
     site: Any
     angle: float
+    core_radius: float | None = None
 
     def __post_init__(self):
         _finite("angle", self.angle, "WedgeDisclination")
+        self._check_core("WedgeDisclination")
 
     def point_terms(self, plate):
+        if self.core_radius is not None:
+            return []
+        self._link(plate, None)
         return [PointTerm("airy", plate.site(self.site), value=-self.angle)]
+
+    def energy(self, plate):
+        if self.core_radius is None:
+            return None
+        g, dxc = self._core(plate)
+        return -plate.strength * plate.constant(self.angle) * g * plate.airy * dxc
 
 
 @dataclass(frozen=True)
@@ -120,6 +325,10 @@ class DisclinationDensity(Defect):
 
     Energy term ``-int Theta Phi`` (Firstvk-discl); screened exactly by a stretching growth
     with ``Lap Q = -Theta``.
+
+    Args:
+        density: ``Theta`` [1/l^2], the same sign convention as :class:`WedgeDisclination`.
+        region: A region name of the geometry, or None for the whole plate.
     """
 
     density: Any
@@ -129,24 +338,53 @@ class DisclinationDensity(Defect):
         return -plate.strength * _field(self.density, plate) * plate.airy * plate.dx(self.region)
 
 
-@dataclass(frozen=True)
-class EdgeDislocation(Defect):
+@dataclass(eq=True)
+class EdgeDislocation(_CoredPoint):
     """Edge dislocation, line normal to the sheet, Burgers vector ``burgers = b m`` at a site.
 
     ``J^a = b m^a delta_o``; energy term
     ``<2 e_ab J^a_,b, Phi> = -2b (m1 d_2 Phi - m2 d_1 Phi)(o)``.
-    The paper's first example has ``burgers = (b, 0)``.
+    The paper's first example has ``burgers = (b, 0)``. With ``core_radius`` r_c,
+    ``J = b m g_rc(x - o)`` (the same first moment) and the term is
+    ``-2 int g_rc(x - o) (b1 d_2 Phi - b2 d_1 Phi) dx`` (:func:`core_kernel`).
+
+    ``site`` is a plain attribute; see :class:`WedgeDisclination` for moving it.
+
+    The 2b convention: ``b`` is the paper's Burgers vector length and the source is
+    ``2 e_ab J^a_,b``, twice that of a source written ``b eps_ij d_j delta``.
+
+    Args:
+        site: A point name of the geometry (a mesh vertex) or ``(x, y)`` [l].
+        burgers: The Burgers vector ``(b1, b2) = b m`` [l], in the plane of the sheet.
+        core_radius: None for a Dirac, or the radius r_c [l] of a Gaussian core.
+
+    Example::
+
+        EdgeDislocation("centre", burgers=(0.025, 0.0))   # the paper's edge1
     """
 
     site: Any
     burgers: tuple[float, float]
+    core_radius: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "burgers", _vector("burgers", self.burgers, "EdgeDislocation"))
+        self._check_core("EdgeDislocation")
 
     def point_terms(self, plate):
+        if self.core_radius is not None:
+            return []
+        self._link(plate, None)
         b1, b2 = self.burgers
         return [PointTerm("airy", plate.site(self.site), gradient=(2.0 * b2, -2.0 * b1))]
+
+    def energy(self, plate):
+        if self.core_radius is None:
+            return None
+        g, dxc = self._core(plate)
+        b1, b2 = (plate.constant(c) for c in self.burgers)
+        dphi = ufl.grad(plate.airy)
+        return -plate.strength * 2.0 * g * (b1 * dphi[1] - b2 * dphi[0]) * dxc
 
 
 @dataclass(frozen=True)
@@ -156,6 +394,10 @@ class FoldLine(Defect):
     Crossing the curve along its normal m, ``d_m w`` jumps by ``slope_jump`` (> 0: a valley,
     < 0: a ridge, seen from +z). The CIP facet terms on the curve use ``[[d_n w]] - k`` with
     ``k = -slope_jump`` (SPEC §4).
+
+    Args:
+        curve: The name of an interior curve of the geometry (the mesh has facets on it).
+        slope_jump: The jump of the slope [-] (dimensionless, like ``grad w``).
     """
 
     curve: str
@@ -174,6 +416,16 @@ class DislocationLine(FoldLine):
     The paper's ``alpha12 = b delta_L`` on Y = 1 is ``tangent = (1, 0), burgers = (0, b)``; its
     ``alpha21 = -b delta_L'`` on X = 1 is ``tangent = (0, 1), burgers = (-b, 0)``. Either gives a
     plastic curvature ``2 (t x b).e3 delta_L m (x) m``: a slope jump ``2 (t1 b2 - t2 b1)``.
+
+    Args:
+        curve: The name of an interior curve of the geometry (straight or not; ``tangent``
+            fixes the orientation, so the sign of the jump, for the whole curve).
+        burgers: The Burgers vector ``b`` [l], in-plane and perpendicular to ``tangent``.
+        tangent: The line direction ``t`` (normalised here).
+
+    Example::
+
+        DislocationLine("line_y1", burgers=(0.0, 0.0005), tangent=(1.0, 0.0))  # edge2: 2b = 0.001
     """
 
     def __init__(self, curve: str, burgers, tangent):
@@ -193,6 +445,14 @@ class DislocationLoop(FoldLine):
 
     With the paper's ``e_theta = sin(th) e1 - cos(th) e2`` this is a slope jump ``2b`` outward
     (``d_r w`` grows by 2b crossing the loop from inside).
+
+    Args:
+        curve: The name of a closed interior curve of the geometry.
+        b: The Burgers vector length [l] (the paper's convention: the jump is 2b).
+
+    Example::
+
+        DislocationLoop("loop", b=0.0005)   # edge4, 2b = 0.001
     """
 
     def __init__(self, curve: str, b: float):
@@ -205,6 +465,15 @@ class StretchingGrowth(Defect):
 
     ``laplacian``: Lap Q as a number, a UFL expression or a callable of x; on a named
     region or everywhere. Energy term ``-int Lap Q Phi``.
+
+    Args:
+        laplacian: ``Lap Q`` [1/l^2]: > 0 drives a negative Gaussian curvature (about
+            ``K = -Lap Q`` for an inextensible sheet).
+        region: A region name of the geometry, or None for the whole plate.
+
+    Example::
+
+        StretchingGrowth(math.pi / 3)   # the paper's Lap Q = pi/3
     """
 
     laplacian: Any
@@ -219,6 +488,11 @@ class BendingGrowth(Defect):
     """Isotropic bending growth ``Lambda_p = -P I`` given by ``Lap P``.
 
     Energy term ``+D (1 + nu) int Lap P w`` (Secvk-discl: ``-D(1+nu) Lap P`` on the right).
+
+    Args:
+        laplacian: ``Lap P`` [1/l^2] (number, UFL expression or callable of x): a transverse
+            load ``D (1 + nu) Lap P`` that fixes the sign of w.
+        region: A region name of the geometry, or None for the whole plate.
     """
 
     laplacian: Any
@@ -236,6 +510,13 @@ class PlasticDensities(Defect):
 
     Energy terms ``-int lambda_p Phi + D int Omega_p w`` (SPEC §2). Numbers, UFL expressions
     or callables of x.
+
+    Args:
+        lambda_p: The source of the compatibility equation [1/l^2] (its right side is
+            ``-lambda_p``), or None.
+        Omega_p: The source of the equilibrium equation [1/l^3] (its right side is
+            ``-D Omega_p``), or None.
+        region: A region name of the geometry, or None for the whole plate.
     """
 
     lambda_p: Any = None
@@ -259,6 +540,11 @@ class ScrewDislocation(Defect):
     A point J makes psi (``Lap psi = 2J``) logarithmic and ``[psi, psi]`` non-integrable, so
     the core is spread as a Gaussian ``J = b/(pi r_c^2) exp(-|x - o|^2 / r_c^2)`` of total
     strength b; ``core_radius`` r_c must be resolved by the mesh near the site.
+
+    Args:
+        site: A point name of the geometry or ``(x, y)`` [l].
+        b: The Burgers vector length [l] (normal to the sheet).
+        core_radius: The Gaussian core radius r_c [l], > 0.
     """
 
     site: Any
@@ -282,6 +568,10 @@ class TwistDisclination(Defect):
     """Twist disclination density ``vartheta`` (a number, UFL expression or callable of x).
 
     ``Lap psi = 2 vartheta`` and the energy term ``-<vartheta^2, Phi>`` (Firstvk-discl).
+
+    Args:
+        density: ``vartheta`` [1/l] (number, UFL expression or callable of x).
+        region: A region name of the geometry, or None for the whole plate.
     """
 
     density: Any
@@ -301,9 +591,60 @@ class ReferenceShape(Defect):
 
     The bending energy is that of ``w - w0`` and the coupling gains
     ``-1/2 int cof(Hess Phi) grad w0 . grad w0``; scaled as ``lam * w0``.
+
+    Args:
+        w0: The reference deflection [l], scaled by the plate's strength.
+
+    Example::
+
+        ReferenceShape(lambda x: 0.1 * (x[0] ** 2 + x[1] ** 2))   # a shallow cap
     """
 
     w0: Any
 
     def reference_shape(self, plate):
         return _field(self.w0, plate)
+
+
+# --- closed forms of the flat, cored energies (docs/derivations/cores.md) --------------------
+EULER_GAMMA = 0.5772156649015329
+
+
+def cored_dislocation_energy(E: float, b: float, R: float, core_radius: float) -> float:
+    """Flat stretching energy of a cored edge dislocation at the centre of a free disc.
+
+    ``U = (E c^2 / 8 pi) [ln(R/r_c) + (gamma - ln 2)/2 - 1 + 2 (r_c/R)^2 - (r_c/R)^4]`` with
+    ``c = 2b`` (Gaussian core, ``Phi = d_n Phi = 0`` on the edge r = R, terms of order
+    ``exp(-R^2/r_c^2)`` dropped); gamma is Euler's constant.
+    """
+    q = (core_radius / R) ** 2
+    return E * (2 * b) ** 2 / (8 * math.pi) * (
+        math.log(R / core_radius) + 0.5 * (EULER_GAMMA - math.log(2)) - 1 + 2 * q - q * q)
+
+
+def cored_disclination_energy(E: float, angle: float, R: float, core_radius: float) -> float:
+    """Flat stretching energy of a cored wedge disclination at the centre of a free disc.
+
+    ``U = (E Om^2 R^2 / 32 pi) [1 + 4 (r_c/R)^2 (ln(r_c/R) - gamma/2 + ln(2)/2) - (r_c/R)^4]``
+    (Gaussian core; the Dirac limit is ``E Om^2 R^2 / 32 pi``).
+    """
+    q = (core_radius / R) ** 2
+    return E * angle**2 * R**2 / (32 * math.pi) * (
+        1 + 4 * q * (math.log(core_radius / R) - 0.5 * EULER_GAMMA + 0.5 * math.log(2)) - q * q)
+
+
+def cored_dipole_interaction(E: float, b: float, separation, core_radius: float) -> float:
+    """Interaction energy in the plane of two cored edge dislocations ``b e1`` and ``-b e1``.
+
+    ``U_12 = (E c^2 / 8 pi) [2 ln d + 1 + 2 sin^2 phi + 2 (r_c/d)^2 cos 2 phi]``, ``c = 2b``,
+    with ``separation`` the vector d from the second to the first (phi its angle from e1),
+    exact up to ``exp(-d^2 / 2 r_c^2)``, for the free-space kernel ``r^2 ln r / 8 pi``. The
+    energy of the pair in a disc is this, the two self energies and the image terms
+    (docs/derivations/cores.md).
+    """
+    d = np.asarray(separation, dtype=float)
+    r = float(np.hypot(*d))
+    phi = math.atan2(d[1], d[0])
+    return E * (2 * b) ** 2 / (8 * math.pi) * (
+        2 * math.log(r) + 1 + 2 * math.sin(phi) ** 2 + 2 * (core_radius / r) ** 2
+        * math.cos(2 * phi))

@@ -60,7 +60,7 @@ def slope_jump(f, n):
     return ufl.dot(ufl.grad(f)("+"), n("+")) + ufl.dot(ufl.grad(f)("-"), n("-"))
 
 
-def cip_energy(f, operator, stiffness, beta, dx, dS, ds=None):
+def cip_energy(f, operator, stiffness, beta, dx, dS, ds=None, h=None):
     """C0 interior penalty energy ``1/2 a(f, f)`` of a fourth-order operator (SPEC §2).
 
         1/2 sum_K int M(f):Hess f - sum_F int {M_nn} [[d_n f]] + 1/2 beta s/h_F int [[d_n f]]^2
@@ -73,10 +73,12 @@ def cip_energy(f, operator, stiffness, beta, dx, dS, ds=None):
         dx, dS: cell and interior-facet measures.
         ds: optional exterior-facet measure where the slope ``d_n f = 0`` is imposed weakly
             (Nitsche); there the jump is ``d_n f`` and the average is one-sided.
+        h: cell size in the penalty ``h_F = avg(h)``; default ``CellDiameter`` (affine cells
+            only: on curved cells pass e.g. a DG0 size Function).
     """
     mesh = ufl.domain.extract_unique_domain(f)
     n = ufl.FacetNormal(mesh)
-    h = ufl.CellDiameter(mesh)
+    h = ufl.CellDiameter(mesh) if h is None else h
     M = operator(f)
     H = hessian(f)
     jump = slope_jump(f, n)
@@ -91,7 +93,7 @@ def cip_energy(f, operator, stiffness, beta, dx, dS, ds=None):
     return energy
 
 
-def fold_energy(deflection, operator, stiffness, beta, kink, dS_line):
+def fold_energy(deflection, operator, stiffness, beta, kink, dS_line, h=None):
     """Prescribed slope jump ``[[d_n w]] = kink`` on a curve (SPEC §4, fold line).
 
     Replacing ``[[d_n w]]`` by ``[[d_n w]] - kink`` in the facet terms of :func:`cip_energy`
@@ -100,7 +102,7 @@ def fold_energy(deflection, operator, stiffness, beta, kink, dS_line):
     """
     mesh = ufl.domain.extract_unique_domain(deflection)
     n = ufl.FacetNormal(mesh)
-    h = ufl.CellDiameter(mesh)
+    h = ufl.CellDiameter(mesh) if h is None else h  # as in cip_energy
     M = operator(deflection)
     jump = slope_jump(deflection, n)
     penalty = beta * stiffness / ufl.avg(h)

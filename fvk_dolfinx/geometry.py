@@ -26,9 +26,11 @@ Example:
 
 from __future__ import annotations
 
+import inspect
 import itertools
 import math
 import os
+import textwrap
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -95,7 +97,15 @@ def _as_xy(value: Any, what: str) -> tuple[float, float]:
 
 @dataclass(frozen=True)
 class Segment:
-    """The straight segment from ``start`` to ``end``."""
+    """The straight segment from ``start`` to ``end``.
+
+    Args:
+        start, end: The end points ``(x, y)`` [l], distinct.
+
+    Example::
+
+        Segment((0.0, 1.0), (2.0, 1.0))   # the paper's line Y = 1 across the 2 x 2 plate
+    """
 
     start: tuple[float, float]
     end: tuple[float, float]
@@ -117,6 +127,9 @@ class Polyline:
     """The polygonal line through ``vertices``; repeat the first vertex last to close it.
 
     As a region, the polygon through the vertices (closed automatically).
+
+    Args:
+        vertices: At least 2 points ``(x, y)`` [l], consecutive ones distinct.
     """
 
     vertices: tuple[tuple[float, float], ...]
@@ -145,7 +158,12 @@ class Polyline:
 
 @dataclass(frozen=True)
 class Circle:
-    """The circle of centre ``centre`` and radius ``radius`` (as a region: the disc)."""
+    """The circle of centre ``centre`` and radius ``radius`` (as a region: the disc).
+
+    Args:
+        centre: ``(x, y)`` [l].
+        radius: > 0 [l].
+    """
 
     centre: tuple[float, float]
     radius: float
@@ -1041,7 +1059,9 @@ def polygon(
 
 
 for _builder in (rectangle, disc, polygon):
-    _builder.__doc__ += _BUILDER_ARGS
+    # Python >= 3.13 dedents docstrings when compiling, a plain string it does not: dedent both
+    _builder.__doc__ = (inspect.cleandoc(_builder.__doc__) + "\n"
+                        + textwrap.dedent(_BUILDER_ARGS).strip("\n"))
 
 
 # --- the paper's plates -------------------------------------------------------------------------

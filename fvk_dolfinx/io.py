@@ -21,6 +21,7 @@ Example::
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import math
 import os
@@ -37,9 +38,15 @@ import ufl
 from dolfinx import fem
 from dolfinx.io import VTXWriter, XDMFFile
 
+from fvk_dolfinx import compat
+
 __all__ = [
     "FORMATS",
+    "OutputFolderError",
     "atomic_write",
+    "check_output_folder",
+    "clear_earlier_run",
+    "earlier_run_files",
     "derived_fields",
     "jsonable",
     "write_fields",
@@ -187,7 +194,7 @@ def derived_fields(state, degree: int | None = None) -> dict[str, fem.Function]:
     out = {}
     for name, expr in exprs.items():
         f = fem.Function(V, name=name)
-        f.interpolate(fem.Expression(expr, V.element.interpolation_points()))
+        f.interpolate(fem.Expression(expr, compat.interpolation_points(V)))
         out[name] = f
     return out
 
@@ -213,7 +220,7 @@ def write_fields(state, stem: str | os.PathLike, fmt: str = "vtx") -> list[pathl
     Args:
         state: An :class:`~fvk_dolfinx.state.FvKState`.
         stem: Path without suffix; VTX gives ``STEM_w.bp`` (w, Phi) and ``STEM_stress.bp``
-            (sigma_11, sigma_22, sigma_12, K), XDMF gives ``STEM.xdmf`` (+ ``.h5``) with w, Phi
+            (sigma_11, sigma_22, sigma_12, K), XDMF gives ``STEM.xdmf`` and ``STEM.h5`` with w, Phi
             in P1 and the rest in DG0 (XDMF takes fields of the mesh's own degree only).
         fmt: "vtx" or "xdmf".
 
@@ -244,7 +251,102 @@ def write_fields(state, stem: str | os.PathLike, fmt: str = "vtx") -> list[pathl
             for f in p1 + dg0:
                 xdmf.write_function(f, 0.0)
 
-    return [atomic_write(comm, stem.with_suffix(".xdmf"), write, siblings=(".h5",))]
+    # with_name, not with_suffix: a stem with a dot ("edge2.v2") keeps its whole name
+    xdmf = atomic_write(comm, stem.with_name(stem.name + ".xdmf"), write, siblings=(".h5",))
+    return [xdmf, xdmf.with_suffix(".h5")]
+
+
+# --- the output folder of a run ------------------------------------------------------------------
+
+
+class OutputFolderError(OSError):
+    """An output folder that cannot take a run's files (found before any work is done)."""
+
+
+# The files a run called NAME writes (run_case: summary, fields, pictures; the continuation
+# engine: NAME_path*, NAME_branch*): what ``--overwrite`` removes even without a summary.
+_RUN_PATTERNS = ("{n}.json", "{n}.png", "{n}_w.png", "{n}_w.bp", "{n}_stress.bp", "{n}.xdmf",
+                 "{n}.h5", "{n}_path.*", "{n}_path_*", "{n}_branch.*", "{n}_branch_*",
+                 ".{n}*.tmp-*")
+
+
+def earlier_run_files(folder: str | os.PathLike, name: str) -> list[pathlib.Path]:
+    """The files of an earlier run called ``name`` in ``folder`` (local, not collective): those
+    listed in its summary ``NAME.json`` (key ``files``) and those matching the run's names."""
+    folder = pathlib.Path(folder)
+    found: set[pathlib.Path] = set()
+    summary = folder / f"{name}.json"
+    if summary.is_file():
+        try:
+            listed = json.loads(summary.read_text()).get("files", [])
+        except (OSError, ValueError, AttributeError):
+            listed = []
+        for f in listed if isinstance(listed, list) else []:
+            p = folder / str(f)
+            # only names inside the folder: a summary must not send us elsewhere
+            if p.parent == folder and (p.exists() or p.is_symlink()):
+                found.add(p)
+    for pattern in _RUN_PATTERNS:
+        found.update(folder.glob(pattern.format(n=glob.escape(name))))
+    return sorted(found)
+
+
+def _check_folder(path: pathlib.Path, name: str, overwrite: bool) -> str | None:
+    """Rank 0: create and test-write ``path``; the problem as a sentence, or None."""
+    for parent in [path, *path.parents]:
+        if parent.exists() and not parent.is_dir():
+            where = "is a file" if parent == path else f"is under {str(parent)!r}, a file"
+            return f"output folder {str(path)!r} {where}, not a folder; give another -o/--output"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return (f"cannot create the output folder {str(path)!r}: {e.strerror}; give a folder "
+                "you can write (-o/--output)")
+    probe = path / f".fvk-write-test-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    try:
+        with open(probe, "w") as f:
+            f.write("test\n")
+        probe.unlink()
+    except OSError as e:
+        return (f"cannot write in the output folder {str(path)!r}: {e.strerror}; give a folder "
+                "you can write (-o/--output)")
+    others = [p for p in path.iterdir() if not p.name.startswith(".fvk-write-test-")]
+    if others and not overwrite:
+        mine = earlier_run_files(path, name)
+        what = (f"holds an earlier run of {name!r} ({len(mine)} file(s), e.g. {mine[0].name})"
+                if mine else f"is not empty ({len(others)} entries, e.g. {others[0].name})")
+        return (f"output folder {str(path)!r} {what}; give --overwrite to replace that run "
+                "(its files are removed first, other files are kept), or another "
+                "-o/--output")
+    return None
+
+
+def check_output_folder(comm: MPI.Comm, path: str | os.PathLike, name: str, *,
+                        overwrite: bool = False) -> pathlib.Path:
+    """Make sure a run called ``name`` can write into ``path``, before any work (collective).
+
+    The folder is created (with its parents) and a test file is written and removed. A
+    non-empty folder is refused unless ``overwrite``. Raises :class:`OutputFolderError` on
+    every rank, with the reason and what to do.
+    """
+    path = pathlib.Path(path)
+    problem = _check_folder(path, name, overwrite) if comm.rank == 0 else None
+    problem = comm.bcast(problem, root=0)
+    if problem:
+        raise OutputFolderError(problem)
+    return path
+
+
+def clear_earlier_run(comm: MPI.Comm, path: str | os.PathLike, name: str) -> list[str]:
+    """Remove the files of an earlier run called ``name`` from ``path`` (see
+    :func:`earlier_run_files`) and return their names (collective; rank 0 removes)."""
+    removed = []
+    if comm.rank == 0:
+        for p in earlier_run_files(path, name):
+            _remove(p)
+            removed.append(p.name)
+    comm.barrier()
+    return comm.bcast(removed, root=0)
 
 
 def demo_parser(demo_file: str, h: float, description: str | None = None

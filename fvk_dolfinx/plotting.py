@@ -32,14 +32,19 @@ __all__ = [
     "NoDisplayError",
     "contact_sheet",
     "gather_field",
+    "is_flat",
     "plot_deflection",
     "plot_figure",
     "plot_stresses",
     "surface_data",
+    "warp_label",
 ]
 
 STRESS_LABELS = {"sigma_11": "sigma_11", "sigma_22": "sigma_22", "sigma_12": "sigma_12"}
 CLIP_PERCENTILE = 99.0  # stress maps: colour range up to this percentile of |sigma|
+# A deflection below this fraction of the plate's size is round-off (a flat state's w is
+# ~1e-13): drawn flat, unscaled, never warped up to look buckled.
+FLAT_FRACTION = 1e-10
 WINDOW_PANEL = (600, 520)
 
 
@@ -142,18 +147,39 @@ def surface_data(state, root: int = 0) -> dict | None:
 # --- drawing ----------------------------------------------------------------------------------
 
 
-def _warp_factor(data: dict, warp: float | None, fraction: float = 0.25) -> float:
-    """``warp``, or a factor that makes the largest |w| ``fraction`` of the plate's size."""
-    if warp is not None:
-        return float(warp)
+def _size_and_peak(data: dict) -> tuple[float, float]:
     pts = data["points"]
     size = float(np.max(np.ptp(pts[:, :2], axis=0))) if len(pts) else 1.0
-    peak = float(np.max(np.abs(data["values"]), initial=0.0))
-    if peak == 0.0:
+    return size, float(np.max(np.abs(data["values"]), initial=0.0))
+
+
+def is_flat(data: dict) -> bool:
+    """Whether the gathered w (:func:`surface_data`) is flat: max|w| below ``FLAT_FRACTION``
+    of the plate's size (round-off)."""
+    size, peak = _size_and_peak(data)
+    return peak <= FLAT_FRACTION * size
+
+
+def _warp_factor(data: dict, warp: float | None, fraction: float = 0.25) -> float:
+    """``warp``, or a factor that makes the largest |w| ``fraction`` of the plate's size
+    (1 for a flat w: round-off is not magnified)."""
+    if warp is not None:
+        return float(warp)
+    size, peak = _size_and_peak(data)
+    if peak == 0.0 or is_flat(data):
         return 1.0
     factor = fraction * size / peak
     # a round number, and never flatten a visibly deformed plate
     return max(1.0, float(f"{factor:.1g}"))
+
+
+def warp_label(data: dict, warp: float | None = None) -> tuple[float, str]:
+    """The warp factor of w and the words for it: "w flat (max|w| = ...)" for round-off,
+    "w scaled xF" when magnified, "w" otherwise."""
+    factor = _warp_factor(data, warp)
+    if warp is None and is_flat(data):
+        return factor, f"w flat (max|w| = {_size_and_peak(data)[1]:.1e}, not magnified)"
+    return factor, "w" + (f" scaled x{factor:g}" if factor != 1 else "")
 
 
 def _add_surface(plotter, data: dict, factor: float, clim=None, cmap: str = "viridis",
@@ -226,9 +252,9 @@ def plot_deflection(state, path: str | os.PathLike, *, title: str = "", warp: fl
     data = surface_data(state)
 
     def draw(p):
-        factor = _warp_factor(data, warp)
+        factor, words = warp_label(data, warp)
         _add_surface(p, data, factor, cmap=cmap)
-        label = title + (f"\n(w scaled x{factor:g})" if factor != 1 else "")
+        label = title + (f"\n({words})" if words != "w" else "")
         p.add_text(label, font_size=11, color="black", position="upper_left")
 
     return _render(comm, pathlib.Path(path), draw, (1, 1), WINDOW_PANEL)
@@ -267,9 +293,8 @@ def plot_figure(state, path: str | os.PathLike, *, title: str = "",
 
     def draw(p):
         p.subplot(0, 0)
-        factor = _warp_factor(w_data, warp)
+        factor, label = warp_label(w_data, warp)
         _add_surface(p, w_data, factor)
-        label = "w" + (f" (scaled x{factor:g})" if factor != 1 else "")
         p.add_text((title + "\n" if title else "") + label, font_size=11, color="black",
                    position="upper_left")
         for j, name in enumerate(STRESS_LABELS, start=1):
@@ -310,7 +335,7 @@ def contact_sheet(panels: Sequence[tuple[dict | None, str]], path: str | os.Path
             factor = common if common is not None else _warp_factor(data, None)
             clim = (-peak, peak) if common_scale and peak > 0 else None
             _add_surface(p, data, factor, clim=clim, cmap="viridis")
-            extra = "" if common_scale else f"  (x{factor:g})"
+            extra = "  (flat)" if is_flat(data) else ("" if common_scale else f"  (x{factor:g})")
             p.add_text(f"{caption}{extra}", font_size=10, color="black", position="upper_left")
         if title:
             p.subplot(0, 0)

@@ -18,8 +18,9 @@ How it is computed (see SPEC §4):
   nothing for ``c_i``; gradients are multivalued there, and the rule gives their average over the
   cells touching the point, as the SPEC asks. The contribution of every point is thus counted
   exactly once globally, however the cells are distributed over ranks.
-* The point is pulled back to the reference cell with the affine map of the (straight-sided)
-  triangle: only degree-1 triangle geometry is supported (a clear error otherwise).
+* The point is pulled back to the reference cell: exactly with the affine map of a
+  straight-sided triangle, by Newton on the coordinate map of a curved (degree-2) one, whose
+  Jacobian at the pulled-back point maps the gradients (higher degrees: a clear error).
 * The basix element of V is tabulated there (values and first derivatives), derivatives are
   mapped with ``J^{-T}``, and the element's dof transformations are applied if it needs any.
   (Lagrange elements never do in DOLFINx 0.9: the edge-orientation permutations of P3 and
@@ -44,9 +45,12 @@ from collections.abc import Sequence
 from mpi4py import MPI
 from petsc4py import PETSc
 
+import basix
 import dolfinx
 import numpy as np
 import numpy.typing as npt
+
+from fvk_dolfinx import compat
 
 __all__ = ["PointSource"]
 
@@ -86,15 +90,15 @@ def _check_same_on_all_ranks(comm: MPI.Comm, *arrays: np.ndarray) -> None:
 
 
 def _check_space(V: dolfinx.fem.FunctionSpace) -> None:
-    """Only scalar spaces on affine triangle meshes are supported."""
+    """Only scalar spaces on triangle meshes of geometric degree 1 or 2 are supported."""
     mesh = V.mesh
     if mesh.topology.cell_type != dolfinx.mesh.CellType.triangle:
         raise NotImplementedError(
             f"PointSource needs a triangle mesh, got {mesh.topology.cell_type}"
         )
-    if mesh.geometry.cmap.degree != 1:
+    if mesh.geometry.cmap.degree not in (1, 2):
         raise NotImplementedError(
-            "PointSource pulls points back with the affine map of straight-sided triangles; "
+            "PointSource pulls points back through triangles of geometric degree 1 or 2; "
             f"this mesh has a degree-{mesh.geometry.cmap.degree} coordinate element"
         )
     if V.dofmap.bs != 1 or V.ufl_element().reference_value_size != 1:
@@ -105,10 +109,16 @@ def _owned_cells_containing(mesh: dolfinx.mesh.Mesh, points: np.ndarray) -> list
     """For each point, the owned (not ghost) local cells that contain it, on this rank."""
     tdim = mesh.topology.dim
     num_owned = mesh.topology.index_map(tdim).size_local
-    tree = dolfinx.geometry.bb_tree(mesh, tdim, np.arange(num_owned, dtype=np.int32))
+    tree = dolfinx.geometry.bb_tree(mesh, tdim, entities=np.arange(num_owned, dtype=np.int32))
     candidates = dolfinx.geometry.compute_collisions_points(tree, points)
     colliding = dolfinx.geometry.compute_colliding_cells(mesh, candidates, points)
-    return [colliding.links(i) for i in range(points.shape[0])]
+    cells = [colliding.links(i) for i in range(points.shape[0])]
+    if mesh.geometry.cmap.degree == 1:
+        return cells
+    # dolfinx tests curved cells against the convex hull of their nodes: keep only the cells
+    # whose (Newton) pull-back of the point lies in the reference triangle.
+    return [np.array([c for c in cs if _inside_reference(_cell_map(mesh, c, p)[0])],
+                     dtype=np.int32) for cs, p in zip(cells, points)]
 
 
 def _global_counts(comm: MPI.Comm, cells: list[np.ndarray]) -> np.ndarray:
@@ -119,11 +129,33 @@ def _global_counts(comm: MPI.Comm, cells: list[np.ndarray]) -> np.ndarray:
     return total
 
 
-def _affine_map(mesh: dolfinx.mesh.Mesh, cell: int) -> tuple[np.ndarray, np.ndarray]:
-    """Origin x0 and Jacobian J of x = x0 + J X on a degree-1 triangle."""
-    x = mesh.geometry.x[mesh.geometry.dofmap[cell], :_GDIM]
-    # basix reference triangle (0,0), (1,0), (0,1): columns are the two edge vectors from x0
-    return x[0], np.column_stack((x[1] - x[0], x[2] - x[0]))
+def _coordinate_element(mesh: dolfinx.mesh.Mesh) -> basix.finite_element.FiniteElement:
+    """The scalar basix Lagrange element of the mesh's coordinate map (any degree)."""
+    cmap = mesh.geometry.cmap
+    return basix.create_element(basix.ElementFamily.P, basix.CellType.triangle, cmap.degree,
+                                basix.LagrangeVariant(cmap.variant))
+
+
+def _cell_map(mesh: dolfinx.mesh.Mesh, cell: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reference point X of the physical point x in the cell, and the Jacobian dx/dX there.
+
+    Affine cells invert ``x = x0 + J X`` exactly; curved (degree-2) cells use dolfinx's Newton
+    pull-back of the coordinate map, and J is the map's derivative at X (it varies in the cell).
+    """
+    nodes = mesh.geometry.x[mesh.geometry.dofmap[cell], :_GDIM]
+    if mesh.geometry.cmap.degree == 1:
+        # basix reference triangle (0,0), (1,0), (0,1): columns are the edge vectors from x0
+        J = np.column_stack((nodes[1] - nodes[0], nodes[2] - nodes[0]))
+        return np.linalg.solve(J, x[:_GDIM] - nodes[0]), J
+    X = mesh.geometry.cmap.pull_back(np.ascontiguousarray(x[None, :_GDIM]),
+                                     np.ascontiguousarray(nodes))[0]
+    dphi = _coordinate_element(mesh).tabulate(1, X.reshape(1, _GDIM))[1:, 0, :, 0]  # (2, n)
+    return X, nodes.T @ dphi.T
+
+
+def _inside_reference(X: np.ndarray, tol: float = 1e-10) -> bool:
+    """Whether X lies in the reference triangle (a candidate cell may only touch x's box)."""
+    return bool(X[0] >= -tol and X[1] >= -tol and X[0] + X[1] <= 1.0 + tol)
 
 
 def _cell_permutation(mesh: dolfinx.mesh.Mesh, cell: int) -> np.ndarray:
@@ -137,8 +169,7 @@ def _basis_at(V: dolfinx.fem.FunctionSpace, cell: int, x: np.ndarray) -> np.ndar
 
     Columns: phi_j(x), d_1 phi_j(x), d_2 phi_j(x), rows in the order of ``V.dofmap.cell_dofs``.
     """
-    x0, J = _affine_map(V.mesh, cell)
-    X = np.linalg.solve(J, x[:_GDIM] - x0)
+    X, J = _cell_map(V.mesh, cell, x)
     tab = V.ufl_element().basix_element.tabulate(1, X.reshape(1, _GDIM))  # (3, 1, ndofs, 1)
     ref = np.ascontiguousarray(tab[:, 0, :, 0].T)  # (ndofs, 3): value, d_X, d_Y
     if V.element.needs_dof_transformations:
@@ -155,8 +186,8 @@ class PointSource:
 
     Each rank handles the cells it owns that contain a point, weighted by one over the global
     number of cells containing that point: every point counts once, and on an edge or a vertex
-    the gradient is the average over the cells touching the point. Only affine triangle meshes
-    (degree-1 geometry) are supported.
+    the gradient is the average over the cells touching the point. Triangle meshes of
+    geometric degree 1 (affine) or 2 (curved, pulled back by Newton) are supported.
 
     Args:
         V: Scalar Lagrange space or subspace (e.g. ``W.sub(1)``); its dofmap indexes the
@@ -168,7 +199,7 @@ class PointSource:
     Raises:
         ValueError: On all ranks, for wrong shapes, for inputs that differ between ranks, or
             for points that lie outside the mesh (named in the message).
-        NotImplementedError: For non-triangle or non-affine meshes.
+        NotImplementedError: For non-triangle meshes or geometric degree above 2.
     """
 
     def __init__(
@@ -236,7 +267,7 @@ class PointSource:
 
         The caller destroys it (``vec.destroy()``).
         """
-        vec = dolfinx.la.create_petsc_vector(self.V.dofmap.index_map, self.V.dofmap.index_map_bs)
+        vec = compat.create_vector(self.V)
         with vec.localForm() as local:
             local.set(0.0)
             self.add_to_local(local.array, scale)

@@ -2,44 +2,100 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from mpi4py import MPI
 
 import numpy as np
 import ufl
 from dolfinx import fem, geometry
 
-from fvk_dolfinx import energy
+from fvk_dolfinx import compat, energy
+from fvk_dolfinx.defects import energy_mesh_dependence
 
 
-def evaluate(f: fem.Function, points) -> np.ndarray:
+def evaluate(f: fem.Function, points, boundary=None) -> np.ndarray:
     """Point values of a Function (or a sub-function), the same on every rank (collective).
 
     Each rank evaluates the points that lie in cells it owns; a point on a partition boundary
     found by several ranks gets the mean. Returns shape (n,) for scalars, (n, value size)
     otherwise; raises ValueError for points outside the mesh.
+
+    Args:
+        f: the Function.
+        points: (n, 2) or (n, 3) coordinates.
+        boundary: optional ``(segments, tolerances)`` (``FvKPlate.boundary_chords()``): a point
+            outside the mesh within a boundary facet's tolerance of it is evaluated at its
+            nearest point on that facet (points on a curved true boundary that fall between the
+            mesh's boundary vertices).
     """
     msh = f.function_space.mesh
     pts = np.zeros((len(np.atleast_2d(points)), 3))
     given = np.atleast_2d(np.asarray(points, dtype=float))
     pts[:, : given.shape[1]] = given
+    cells, counts = _owned_cells(msh, pts)
+    if np.any(counts == 0) and boundary is not None:
+        outside = np.flatnonzero(counts == 0)
+        pts[outside, :2] = _snap_to_boundary(pts[outside, :2], *boundary)
+        cells, counts = _owned_cells(msh, pts)
+    if np.any(counts == 0):
+        raise ValueError(f"points outside the mesh: {pts[counts == 0][:, :2].tolist()}")
+    size = int(np.prod(f.ufl_shape)) if f.ufl_shape else 1
+    values = np.zeros((len(pts), size))
+    for i in range(len(pts)):
+        links = cells.links(i)
+        if len(links):
+            values[i] = f.eval(pts[i], links[:1]).reshape(-1)
+    values = msh.comm.allreduce(values, op=MPI.SUM)
+    values /= counts[:, None]
+    return values[:, 0] if not f.ufl_shape else values
+
+
+def _owned_cells(msh, pts: np.ndarray):
+    """Colliding owned cells of each point, and how many ranks found the point (global)."""
     tdim = msh.topology.dim
     owned = np.arange(msh.topology.index_map(tdim).size_local, dtype=np.int32)
     tree = geometry.bb_tree(msh, tdim, entities=owned)
     cells = geometry.compute_colliding_cells(
         msh, geometry.compute_collisions_points(tree, pts), pts)
-    size = int(np.prod(f.ufl_shape)) if f.ufl_shape else 1
-    values, counts = np.zeros((len(pts), size)), np.zeros(len(pts))
-    for i in range(len(pts)):
-        links = cells.links(i)
-        if len(links):
-            values[i] = f.eval(pts[i], links[:1]).reshape(-1)
-            counts[i] = 1
-    values = msh.comm.allreduce(values, op=MPI.SUM)
-    counts = msh.comm.allreduce(counts, op=MPI.SUM)
-    if np.any(counts == 0):
-        raise ValueError(f"points outside the mesh: {pts[counts == 0][:, :2].tolist()}")
-    values /= counts[:, None]
-    return values[:, 0] if not f.ufl_shape else values
+    found = np.array([1.0 if len(cells.links(i)) else 0.0 for i in range(len(pts))])
+    return cells, msh.comm.allreduce(found, op=MPI.SUM)
+
+
+def _snap_to_boundary(points: np.ndarray, segments: np.ndarray, tolerances: np.ndarray):
+    """Nearest points on the boundary facets; ValueError for points beyond the tolerance."""
+    a, ab = segments[:, 0], segments[:, 1] - segments[:, 0]
+    rel = points[:, None, :] - a[None]
+    t = np.clip(np.einsum("psk,sk->ps", rel, ab) / np.einsum("sk,sk->s", ab, ab), 0.0, 1.0)
+    foot = a[None] + t[..., None] * ab[None]
+    dist = np.linalg.norm(points[:, None, :] - foot, axis=2)
+    nearest = dist.argmin(axis=1)
+    rows = np.arange(len(points))
+    far = dist[rows, nearest] > tolerances[nearest]
+    if np.any(far):
+        raise ValueError(
+            "points outside the mesh: " + ", ".join(
+                f"{tuple(np.round(p, 12).tolist())} ({d:.2e} from the boundary, tolerance "
+                f"{tol:.2e})" for p, d, tol in zip(points[far], dist[rows, nearest][far],
+                                                    tolerances[nearest][far])))
+    # a hair inside the facet's end points, so that the point lies in one of its cells
+    t = np.clip(t[rows, nearest], 1e-12, 1 - 1e-12)
+    return a[nearest] + t[:, None] * ab[nearest]
+
+
+_FIELDS = {"deflection": 0, "airy": 1}
+
+
+@dataclasses.dataclass
+class Profile:
+    """A field along a path: ``s`` (arclength, or the angle along a circle), ``points``
+    (n, 2), ``values`` (n,) and ``slopes`` (n,): the derivative along the line (``d/ds``) or
+    across the circle (radial), None along a curve."""
+
+    s: np.ndarray
+    points: np.ndarray
+    values: np.ndarray
+    slopes: np.ndarray | None = None
 
 
 class FvKState:
@@ -50,12 +106,18 @@ class FvKState:
         u: the mixed-space Function (w, Phi), a copy owned by this state.
         lam: the strength parameter it was computed at.
         iterations, residual: Newton iterations and final residual norm.
+        returned_to_start: True if it was solved from a perturbed start and Newton came back
+            to the unperturbed start (the perturbation decayed; see ``FvKPlate.solve``).
+
+    Reading a state (energies, stability, summary, evaluate, profiles) never changes the
+    plate's current state ``plate.u`` or strength ``plate.lam``.
     """
 
     def __init__(self, plate, u: fem.Function, lam: float, iterations: int = 0,
                  residual: float = float("nan")):
         self.plate, self.u, self.lam = plate, u, float(lam)
         self.iterations, self.residual = iterations, residual
+        self.returned_to_start = False
         self._stability: int | None = None
 
     # --- fields ----------------------------------------------------------------------------
@@ -78,7 +140,7 @@ class FvKState:
         deg = self.plate.degree - 2 if degree is None else degree
         V = fem.functionspace(msh, ("DG", deg, shape))
         f = fem.Function(V, name=name)
-        f.interpolate(fem.Expression(expr, V.element.interpolation_points()))
+        f.interpolate(fem.Expression(expr, compat.interpolation_points(V)))
         return f
 
     def stresses(self) -> fem.Function:
@@ -124,17 +186,102 @@ class FvKState:
         return -jump / length
 
     def evaluate(self, field, points) -> np.ndarray:
-        """Values of "deflection", "airy" or any Function at points (n, 2); on every rank."""
+        """Values of "deflection", "airy" or any Function at points (n, 2); on every rank.
+
+        Tolerant at the boundary: a point outside the (polygonal) mesh within a boundary
+        chord's sagitta of it (on a curved boundary, the true curve between boundary vertices;
+        see ``FvKPlate.boundary_chords``) is evaluated at its nearest boundary point; farther
+        points raise ValueError.
+        """
+        return evaluate(self._function(field), points, self.plate.boundary_chords())
+
+    def _function(self, field) -> fem.Function:
         if isinstance(field, str):
-            index = {"deflection": 0, "airy": 1}[field]
-            return evaluate(self.u.sub(index), points)
-        return evaluate(field, points)
+            if field not in _FIELDS:
+                raise ValueError(f"unknown field {field!r}; use one of {list(_FIELDS)} or a "
+                                 "Function")
+            return self.u.sub(_FIELDS[field])
+        return field
+
+    def _gradient(self, field) -> fem.Function:
+        """grad of a scalar field as a DG vector Function (exact for Lagrange fields)."""
+        if isinstance(field, str):
+            expr, degree = ufl.split(self.u)[self._index(field)], self.plate.degree
+        else:
+            expr, degree = field, field.function_space.ufl_element().embedded_superdegree
+        return self._dg(ufl.grad(expr), (2,), "grad", degree=max(degree - 1, 0))
+
+    def _index(self, field: str) -> int:
+        self._function(field)  # checks the name
+        return _FIELDS[field]
+
+    def profile(self, field, start, end, n: int = 51) -> Profile:
+        """Values and slopes ``d/ds`` of a field at n equally spaced points from start to end.
+
+        ``s`` is the distance from start. Points on the boundary are allowed (see
+        :meth:`evaluate`); on a facet the slope is that of one of its cells.
+        """
+        a, b = (np.asarray(p, dtype=float)[:2] for p in (start, end))
+        length = float(np.linalg.norm(b - a))
+        if int(n) != n or n < 2 or length == 0:
+            raise ValueError(f"a profile needs n >= 2 points (n = {n!r}) and start != end")
+        s = np.linspace(0.0, length, int(n))
+        t = (b - a) / length
+        points = a + s[:, None] * t
+        return Profile(s, points, self.evaluate(field, points),
+                       self.evaluate(self._gradient(field), points) @ t)
+
+    def along_circle(self, field, centre, radius: float, n: int = 64) -> Profile:
+        """Values and radial slopes ``d/dr`` of a field at n points of a circle (angles
+        ``s = 2 pi k / n`` from the x axis). The true boundary of a disc is allowed."""
+        if not radius > 0 or int(n) != n or n < 1:
+            raise ValueError(f"radius = {radius!r} must be > 0 and n = {n!r} >= 1")
+        theta = 2 * np.pi * np.arange(int(n)) / int(n)
+        e_r = np.column_stack((np.cos(theta), np.sin(theta)))
+        points = np.asarray(centre, dtype=float)[:2] + radius * e_r
+        slopes = np.einsum("ij,ij->i", self.evaluate(self._gradient(field), points), e_r)
+        return Profile(theta, points, self.evaluate(field, points), slopes)
+
+    def along_curve(self, field, curve: str) -> Profile:
+        """Values of a field at the mesh vertices of a named curve or edge, in order along
+        it; ``s`` is the arclength along the vertices."""
+        points = self.plate.curve_vertices(curve)
+        s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))))
+        return Profile(s, points, self.evaluate(field, points))
+
+    def edge_mean(self, field, edge: str, normal_derivative: bool = False) -> float:
+        """Mean of a field over a boundary edge, ``int_e f ds / |e|``, or of its outward
+        normal derivative ``d_n f`` (a rim slope)."""
+        if edge not in self.plate.geometry.edges:
+            raise ValueError(f"unknown edge {edge!r}; the geometry's edges are: "
+                             f"{', '.join(sorted(self.plate.geometry.edges))}")
+        f = ufl.split(self.u)[self._index(field)] if isinstance(field, str) else field
+        if normal_derivative:
+            f = ufl.dot(ufl.grad(f), ufl.FacetNormal(self.plate.mesh))
+        ds = self.plate._ds(self.plate.geometry.edges[edge])
+        comm = self.plate.comm
+        total = comm.allreduce(fem.assemble_scalar(fem.form(f * ds)), op=MPI.SUM)
+        length = comm.allreduce(fem.assemble_scalar(fem.form(
+            fem.Constant(self.plate.mesh, 1.0) * ds)), op=MPI.SUM)
+        return total / length
 
     def summary(self) -> dict:
         """Numbers for a case summary (JSON-ready)."""
         out = {"lam": self.lam, "max_abs_w": self.max_abs_deflection(),
                "newton_iterations": self.iterations, "stability": self.stability}
         out.update(self.energies())
+        # Dirac point defects: energies that grow like ln(1/h) (issue 16); false, or the reason
+        out["energy_depends_on_mesh"] = energy_mesh_dependence(self.plate.defects) or False
         for name in self.plate.geometry.curves:
             out[f"slope_jump[{name}]"] = self.slope_jump(name)
         return out
+
+    def defect_forces(self, **kwargs) -> list[dict]:
+        """Configurational force ``-dPi/dx_o`` on every point defect (collective).
+
+        An energy-momentum (Eshelby) domain integral over an annulus about each defect, which
+        leaves the core out; see :func:`fvk_dolfinx.forces.defect_forces` for the arguments.
+        """
+        from fvk_dolfinx.forces import defect_forces
+
+        return defect_forces(self, **kwargs)

@@ -1,7 +1,7 @@
 // The paper's 2 x 2 plate (origin at a corner) with the centre vertex (1, 1): edge1 (edge
 // dislocation) and the disclination cases.
 // The same names and tags as fvk_dolfinx.geometry.paper_plate(comm, "centre_point").
-// Mesh it with e.g.: gmsh -setnumber h 0.05 square_centre_point.geo -2 -o plate.msh
+// Mesh it with e.g.: gmsh -setnumber Parameters/h 0.05 square_centre_point.geo -2 -o plate.msh
 SetFactory("OpenCASCADE");
 h = DefineNumber[0.1, Name "Parameters/h"];
 Mesh.MeshSizeMax = h;

@@ -1,6 +1,6 @@
 // The paper's 2 x 2 plate (origin at a corner) with the dislocation line Y = 1 (edge2).
 // The same names and tags as fvk_dolfinx.geometry.paper_plate(comm, "line_y1").
-// Mesh it with e.g.: gmsh -setnumber h 0.05 square_line_y1.geo -2 -o plate.msh
+// Mesh it with e.g.: gmsh -setnumber Parameters/h 0.05 square_line_y1.geo -2 -o plate.msh
 SetFactory("OpenCASCADE");
 h = DefineNumber[0.1, Name "Parameters/h"];
 Mesh.MeshSizeMax = h;

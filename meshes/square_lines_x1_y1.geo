@@ -1,7 +1,7 @@
 // The paper's 2 x 2 plate (origin at a corner) with the lines Y = 1 and X = 1 crossing at the
 // centre (edge3).
 // The same names and tags as fvk_dolfinx.geometry.paper_plate(comm, "lines_x1_y1").
-// Mesh it with e.g.: gmsh -setnumber h 0.05 square_lines_x1_y1.geo -2 -o plate.msh
+// Mesh it with e.g.: gmsh -setnumber Parameters/h 0.05 square_lines_x1_y1.geo -2 -o plate.msh
 SetFactory("OpenCASCADE");
 h = DefineNumber[0.1, Name "Parameters/h"];
 Mesh.MeshSizeMax = h;

@@ -1,7 +1,7 @@
 // The paper's 2 x 2 plate (origin at a corner) with the circular loop of unit diameter about
 // the centre (edge4), bounding region "inside".
 // The same names and tags as fvk_dolfinx.geometry.paper_plate(comm, "loop").
-// Mesh it with e.g.: gmsh -setnumber h 0.05 square_loop.geo -2 -o plate.msh
+// Mesh it with e.g.: gmsh -setnumber Parameters/h 0.05 square_loop.geo -2 -o plate.msh
 SetFactory("OpenCASCADE");
 h = DefineNumber[0.1, Name "Parameters/h"];
 Mesh.MeshSizeMax = h;

@@ -58,7 +58,7 @@ def test_good_case_parses(mpi_tmp_path):
     assert case.name == "probe" and case.material["nu"] == 0.3
     assert case.defects == [{"type": "dislocation_line", "curve": "line_y1",
                              "tangent": (1.0, 0.0), "burgers": (0.0, 0.0005)}]
-    assert case.solver["initial"] == "search" and case.continuation is None
+    assert case.solver["initial"] == "deflation" and case.continuation is None
 
 
 def test_shipped_cases_validate():
@@ -187,6 +187,157 @@ def test_disclination_angle_and_loop_checks():
                                    "burgers": [1e-3, 0]}])
     with pytest.raises(cases.CaseError, match="outside the domain"):
         cases.parse_case(outside)
+
+
+# --- checks before meshing (issue 10) ---------------------------------------------------------
+
+BASE = {"geometry": {"builder": "paper_plate", "case": "centre_point", "h": 0.3},
+        "material": {"E": 40.0, "D": 0.01},
+        "supports": {"pins": ["bottom_left", "bottom_right", "top_left"]}}
+
+
+@pytest.fixture
+def no_meshing(monkeypatch):
+    """Any gmsh call fails the test: the checks must come before meshing."""
+    def refuse(*_a, **_k):
+        raise AssertionError("meshing started for an invalid case")
+
+    for name in ("paper_plate", "rectangle", "disc", "polygon", "from_gmsh"):
+        monkeypatch.setattr(f"fvk_dolfinx.geometry.{name}", refuse)
+
+
+# a point source on the boundary or within round-off of it: (geometry, defect)
+ON_BOUNDARY = {
+    "named_corner": (None, {"type": "wedge_disclination", "site": "top_right", "s": 1}),
+    "edge_midpoint": (None, {"type": "edge_dislocation", "site": [1.0, 0.0],
+                             "burgers": [0.025, 0.0]}),
+    "round_off": (None, {"type": "screw_dislocation", "site": [2.0 - 1e-12, 1.0], "b": 0.01}),
+    "disc_rim": ({"builder": "disc", "radius": 1.0, "h": 0.3},
+                 {"type": "wedge_disclination", "site": [math.cos(1.0), math.sin(1.0)],
+                  "angle": 0.1}),
+    "polygon_side": ({"builder": "polygon", "vertices": [[0, 0], [2, 0], [1, 1.5]], "h": 0.3,
+                      "points": {"o": [1.5, 0.75]}},
+                     {"type": "edge_dislocation", "site": "o", "burgers": [0.01, 0.0]}),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(ON_BOUNDARY))
+def test_point_source_on_the_boundary_is_refused(kind, no_meshing):
+    geometry, defect = ON_BOUNDARY[kind]
+    data = dict(BASE, defects=[defect])
+    if geometry is not None:
+        edge = "boundary" if geometry["builder"] == "disc" else "edge0"
+        data.update(geometry=geometry, supports={"edges": {edge: "clamped"}})
+    with pytest.raises(cases.CaseError) as info:
+        cases.parse_case(data)
+    message = str(info.value)
+    assert [k for k, _, _ in info.value.problems] == ["defects[0].site"], message
+    for words in (f"the {defect['type']} defects[0]", repr(defect["site"]) if
+                  isinstance(defect["site"], str) else "", "on the boundary",
+                  "Airy function is pinned", "move the site inside"):
+        assert words in message, message
+    # just inside is fine, and so are pins on the boundary (the corners of BASE)
+    inside = dict(data, defects=[dict(defect, site=[1.0, 0.01])]) if geometry is None else None
+    if inside is not None:
+        assert cases.parse_case(inside).pins == ["bottom_left", "bottom_right", "top_left"]
+
+
+def test_points_outside_a_polygon_are_refused(no_meshing):
+    tri = {"builder": "polygon", "vertices": [[0, 0], [2, 0], [1, 1.5]], "h": 0.3,
+           "points": {"p": [1.9, 1.0], "q": [1.0, 0.5]}}
+    data = {"geometry": tri, "material": {"E": 1.0, "D": 1.0},
+            "defects": [{"type": "wedge_disclination", "site": [0.2, 1.0], "angle": 0.1}],
+            "supports": {"pins": [[0, 0], [2, 0], [3.0, 3.0]]}}
+    with pytest.raises(cases.CaseError) as info:
+        cases.parse_case(data)
+    problems = {k: m for k, _, m in info.value.problems}
+    assert set(problems) == {"geometry.points.p", "defects[0].site", "supports.pins[2]"}, problems
+    assert "point [1.9, 1.0] lies outside the domain (the polygon" in problems["geometry.points.p"]
+    assert "site [0.2, 1.0] lies outside" in problems["defects[0].site"]
+    assert "pin [3.0, 3.0] lies outside" in problems["supports.pins[2]"]
+    # inside (and on a side, for a pin) is fine
+    data["defects"][0]["site"], data["supports"]["pins"][2] = "q", [1.5, 0.75]
+    data["geometry"] = dict(tri, points={"q": [1.0, 0.5]})
+    assert cases.parse_case(data).defects[0]["site"] == "q"
+
+
+def test_absurd_mesh_size_is_refused_before_meshing(no_meshing):
+    data = dict(BASE, geometry=dict(BASE["geometry"], h=1e-6))
+    with pytest.raises(cases.CaseError) as info:
+        cases.parse_case(data)
+    message = str(info.value)
+    assert info.value.key == "geometry.h"
+    # 2 x 2 plate: 4 / (sqrt(3)/4 1e-12) = 9.2e12 triangles
+    assert "would mesh about 9.24e+12 cells, more than max_cells = 2e+06" in message, message
+    assert "[geometry] max_cells" in message and "--max-cells" in message
+    # the limit is an option; --h and the limit are checked the same way
+    case = cases.parse_case(dict(BASE, geometry=dict(data["geometry"], max_cells=10**13)))
+    assert case.geometry["max_cells"] == 10**13
+    with pytest.raises(cases.CaseError, match="would mesh about"):
+        cases.parse_case(BASE).with_h(1e-5)
+    with pytest.raises(cases.CaseError, match="more than max_cells = 100"):
+        cases.parse_case(BASE).with_max_cells(100)
+
+
+def test_cell_estimate_against_gmsh(comm):
+    """The estimate against gmsh's count, with a refined core (edge1's): measured 0.89-1.00
+    of the count on 8 geometries (estimate_cells); asserted within 15 %."""
+    case = cases.load_case(CASES / "edge1.toml").with_h(0.3)
+    geo = cases.build_geometry(case, comm)
+    n = geo.mesh.topology.index_map(2).size_global
+    assert case.cells_estimate == pytest.approx(n, rel=0.15), (case.cells_estimate, n)
+
+
+def test_h_on_a_mesh_file_is_refused(mpi_tmp_path):
+    geo = ROOT / "meshes" / "square_centre_point.geo"
+    text = GOOD.replace('builder = "paper_plate"\ncase = "line_y1"\nh = 0.2',
+                        f'builder = "msh"\npath = "{geo}"')
+    text = text.replace('curve = "line_y1"\ntangent = [1.0, 0.0]\nburgers = [0.0, 0.0005]',
+                        'site = "centre"\nburgers = [0.0005, 0.0]').replace(
+        '"dislocation_line"', '"edge_dislocation"')
+    case = cases.load_case(write_case(mpi_tmp_path, text))
+    with pytest.raises(cases.CaseError, match="does not apply to a mesh file"):
+        case.with_h(0.1)
+    path = str(write_case(mpi_tmp_path, text))
+    assert main(["check", path, "--h", "0.1"]) == 2
+    assert main(["run", path, "--h", "0.1", "-o", str(mpi_tmp_path / "out")]) == 2
+
+
+def test_mesh_file_checks_pins_and_boundary_sites(comm, mpi_tmp_path):
+    """A mesh file's names are known once it is read: a pin off its vertices is refused with
+    the nearest vertex, a defect site on its boundary like in a built geometry."""
+    geo_file = str(ROOT / "meshes" / "square_centre_point.geo")
+    data = {"geometry": {"builder": "msh", "path": geo_file}, "material": {"E": 40, "D": 0.01},
+            "defects": [{"type": "edge_dislocation", "site": [2.0, 0.5], "burgers": [0.01, 0]}],
+            "supports": {"pins": ["bottom_left", [2.0, 0.0], [0.0, 2.0 - 1e-3]]}}
+    case = cases.parse_case(data)
+    with pytest.raises(cases.CaseError) as info:
+        cases.build_geometry(case, comm)
+    problems = {k: m for k, _, m in info.value.problems}
+    assert set(problems) == {"defects[0].site", "supports.pins[2]"}, problems
+    assert "on the boundary" in problems["defects[0].site"]
+    assert "pin [0.0, 1.999] is not a vertex" in problems["supports.pins[2]"]
+    assert "the nearest vertex is [0.0, 2.0" in problems["supports.pins[2]"]
+
+
+def test_continuation_table():
+    data = dict(BASE, defects=[{"type": "edge_dislocation", "site": "centre",
+                                "burgers": [0.025, 0.0]}],
+                solver={"strength": 0.8}, continuation={"ds": 0.05})
+    c = cases.parse_case(data).continuation
+    assert c == {"start": 0.0, "target": 0.8, "ds": 0.05, "ds_max": 0.5, "max_steps": 200,
+                 "switch_branch": True}
+    bad = dict(data, continuation={"start": 0.5, "target": 0.5, "ds": -1.0, "max_steps": 0,
+                                   "switch_branch": "yes", "dss": 1})
+    with pytest.raises(cases.CaseError) as info:
+        cases.parse_case(bad)
+    problems = {k: m for k, _, m in info.value.problems}
+    assert set(problems) == {"continuation.dss", "continuation.ds", "continuation.max_steps",
+                             "continuation.switch_branch", "continuation.target"}, problems
+    assert "allowed: start, target, ds, ds_max, max_steps, switch_branch" in \
+        problems["continuation.dss"]
+    assert "equals start" in problems["continuation.target"]
+    assert "must be > 0" in problems["continuation.ds"]
 
 
 # --- the paper's claims, on coarse runs ---------------------------------------------------------

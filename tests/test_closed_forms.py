@@ -173,7 +173,8 @@ def evaluate(f, points):
     pts = np.zeros((len(points), 3))
     pts[:, :2] = points
     n_owned = msh.topology.index_map(msh.topology.dim).size_local
-    tree = dolfinx.geometry.bb_tree(msh, msh.topology.dim, np.arange(n_owned, dtype=np.int32))
+    tree = dolfinx.geometry.bb_tree(msh, msh.topology.dim,
+                                    entities=np.arange(n_owned, dtype=np.int32))
     cells = dolfinx.geometry.compute_colliding_cells(
         msh, dolfinx.geometry.compute_collisions_points(tree, pts), pts)
     size = max(1, int(np.prod(f.ufl_shape)))
@@ -357,7 +358,7 @@ def test_dislocation_vertex_independence(comm):
     assert locate_vertex(geo_b.mesh, XI, tol=0.1 * H_CORE) == (-1, -1)  # (b): not a vertex
     msh = geo_b.mesh
     n_owned = msh.topology.index_map(2).size_local
-    tree = dolfinx.geometry.bb_tree(msh, 2, np.arange(n_owned, dtype=np.int32))
+    tree = dolfinx.geometry.bb_tree(msh, 2, entities=np.arange(n_owned, dtype=np.int32))
     xi3 = np.array([[XI[0], XI[1], 0.0]])
     hits = dolfinx.geometry.compute_colliding_cells(
         msh, dolfinx.geometry.compute_collisions_points(tree, xi3), xi3).links(0)

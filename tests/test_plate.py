@@ -267,12 +267,14 @@ def test_two_ranks_equal_serial(square_centre):
     """A buckled (nonlinear) state on COMM_WORLD equals the COMM_SELF one to solver tolerance."""
     def run(comm):
         geo = paper_plate(comm, "centre_point", h=0.2)
-        plate = FvKPlate(geo, Material(40, 0.01), [WedgeDisclination("centre", -np.pi / 3)],
+        plate = FvKPlate(geo, Material(40, 0.01), [WedgeDisclination("centre", np.pi / 3)],
                          pins=CORNERS4, options_prefix=f"fvk_cmp{comm.size}_")
         flat = plate.solve()
-        state = plate.solve(flat, perturbation=lambda x: -np.hypot(x[0] - 1, x[1] - 1) + 2,
+        # (the saddle: from the flat state a cone perturbation at h = 0.2 decays back)
+        state = plate.solve(flat, perturbation=lambda x: (x[0] - 1) ** 2 - (x[1] - 1) ** 2,
                             amplitude=0.5)
-        return state.energies(), state.evaluate("deflection", [(1.0, 1.0), (0.3, 1.7)])
+        assert not state.returned_to_start and state.max_abs_deflection() > 0.1
+        return state.energies(), state.evaluate("deflection", [(1.2, 1.0), (0.3, 1.7)])
 
     e_world, w_world = run(MPI.COMM_WORLD)
     e_self, w_self = run(MPI.COMM_SELF)

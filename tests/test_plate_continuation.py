@@ -169,8 +169,9 @@ def test_disclination_critical_angle_by_continuation(outdir, direction, serial):
 # ------------------------------------------------------------------------------------------------
 def test_edge1_buckled_pair_by_branch_switching(edge1, edge1_buckled):
     plate, _ = edge1
-    assert flat_state(plate, 0.025).stability == 3
-    flat_pi = plate.energies()["pi"]
+    flat = flat_state(plate, 0.025)  # (it leaves the plate's own state alone)
+    assert flat.stability == 3
+    flat_pi = flat.energies()["pi"]
     plus, minus = (r.points[-1] for r in edge1_buckled)
     for r in edge1_buckled:
         assert r.status == "target" and r.points[-1].lam == 0.025

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import ufl
 from dolfinx import fem, geometry, mesh
-from dolfinx.fem.petsc import LinearProblem
 
+from fvk_dolfinx.compat import linear_problem
 from fvk_dolfinx.energy import bending_moments, cip_energy
 
 
@@ -55,9 +55,9 @@ def centre_deflection(n: int, degree: int, beta: float = 8.0) -> float:
     msh.topology.create_connectivity(1, 2)
     bdofs = fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
     bc = fem.dirichletbc(0.0, bdofs, V)
-    problem = LinearProblem(
-        a, L, bcs=[bc], petsc_options={"ksp_type": "preonly", "pc_type": "lu",
-                                       "pc_factor_mat_solver_type": "mumps"},
+    problem = linear_problem(
+        a, L, [bc], {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"},
+        prefix="kirchhoff_smoke_",
     )
     wh = problem.solve()
     return value_at(wh, (0.5, 0.5, 0.0))

@@ -1,0 +1,91 @@
+"""fvk_dolfinx.compat: the supported DOLFINx range and the version-specific calls (issue 13).
+
+Runs on every supported version (CI: 0.9 on Debian 13, 0.11 on Debian unstable); each test
+checks what the package relies on, whatever the version underneath. (compat.model_to_mesh and
+read_msh are exercised by every geometry of the suite.)
+"""
+
+import pathlib
+import subprocess
+import sys
+
+from mpi4py import MPI
+
+import basix.ufl
+import dolfinx
+import numpy as np
+import pytest
+from dolfinx import fem, mesh
+
+from fvk_dolfinx import compat
+
+
+@pytest.mark.parametrize("found", ["0.8.0", "0.12.0", "1.0.0"])
+def test_unsupported_versions_are_refused_naming_both(found):
+    with pytest.raises(ImportError) as info:
+        compat.require_supported(found)
+    message = str(info.value)
+    assert f"found DOLFINx {found}" in message
+    assert "supports DOLFINx 0.9 to 0.11" in message
+
+
+@pytest.mark.parametrize("text, expected", [("0.9.0", (0, 9)), ("0.10.0", (0, 10)),
+                                            ("0.11.0.post0", (0, 11))])
+def test_supported_versions_are_accepted(text, expected):
+    assert compat.require_supported(text) == expected
+
+
+def test_running_version_is_supported_and_matches_pyproject():
+    assert compat.DOLFINX_VERSION == compat.parse_version(dolfinx.__version__)
+    spec = (pathlib.Path(__file__).parents[1] / "pyproject.toml").read_text()
+    low, high = compat.SUPPORTED
+    assert f'"fenics-dolfinx>={low[0]}.{low[1]},<{high[0]}.{high[1] + 1}"' in spec
+
+
+@pytest.mark.serial
+def test_import_refuses_an_unsupported_dolfinx():
+    """`import fvk_dolfinx` under a DOLFINx reporting 0.12.0 fails at once with the message."""
+    code = ("import dolfinx; dolfinx.__version__ = '0.12.0'\n"
+            "import fvk_dolfinx\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode != 0
+    assert "ImportError: fvk_dolfinx supports DOLFINx 0.9 to 0.11, but found DOLFINx 0.12.0" \
+        in result.stderr, result.stderr[-2000:]
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 4, 4, ghost_mode=mesh.GhostMode.shared_facet)
+    element = basix.ufl.element("Lagrange", "triangle", 2)
+    return fem.functionspace(msh, basix.ufl.mixed_element([element, element]))
+
+
+def test_collapse_gives_a_flat_index_array(mixed):
+    """The dofs of each field as a 1D int32 array that indexes the mixed vector correctly."""
+    u = fem.Function(mixed)
+    u.sub(0).interpolate(lambda x: 1.0 + x[0] + 2 * x[1])
+    u.sub(1).interpolate(lambda x: -5.0 + 0 * x[0])
+    for i, check in ((0, lambda a, x: np.allclose(a, 1.0 + x[:, 0] + 2 * x[:, 1])),
+                     (1, lambda a, x: np.allclose(a, -5.0))):
+        V, dofs = compat.collapse(mixed.sub(i))
+        assert dofs.dtype == np.int32 and dofs.ndim == 1
+        n = V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts
+        assert dofs.shape == (n,)
+        assert check(u.x.array[dofs], V.tabulate_dof_coordinates())
+
+
+def test_create_vector_has_the_space_layout(mixed):
+    vec = compat.create_vector(mixed)
+    imap, bs = mixed.dofmap.index_map, mixed.dofmap.index_map_bs
+    assert vec.getLocalSize() == imap.size_local * bs
+    assert vec.getSize() == imap.size_global * bs
+    with vec.localForm() as local:  # ghosted: the local form holds the ghosts too
+        assert local.getSize() == (imap.size_local + imap.num_ghosts) * bs
+    vec.destroy()
+
+
+def test_interpolation_points_are_an_array(mixed):
+    V = fem.functionspace(mixed.mesh, ("DG", 1))
+    points = compat.interpolation_points(V)
+    assert points.shape == (3, 2)  # the three nodes of DG1 on the reference triangle
