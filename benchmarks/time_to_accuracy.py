@@ -9,10 +9,12 @@ Cases:
   energy ``E s^2 d^2 / (8 pi) ln((4 + d^2) / (4 d))`` (d = 0.6). Errors: relative energy error,
   relative L2 and H1 (seminorm) errors of Phi (quadrature of degree 2p + 4 on each cell).
 * edge1: the paper's edge dislocation at the centre of the free 2 x 2 plate, b = 0.025, buckled.
-  Errors: max|w| and the energy released by buckling (Pi_flat - Pi_buckled), relative to a P3
-  reference (h 0.05, refined to 0.01 at the core) computed in the same run. The adaptive runs
-  use the h-weighted indicator "residual_h1" (fvk_dolfinx.adaptivity: the energy-norm one
-  marks only the dislocation core, whose log-divergent stress never stops dominating).
+  Errors: max|w| (the peak of the finite-element w, ``FvKState.peak_deflection``: it lies
+  between nodes, 0.29 below the dislocation) and the energy released by buckling
+  (Pi_flat - Pi_buckled), relative to a reference computed in the same run: goal-oriented
+  adaptive P3 ("max_deflection") from h 0.1 to about 1.8e5 unknowns, whose last two meshes
+  give its uncertainty. The adaptive runs use the goal-oriented indicator (the energy-norm
+  one marks only the dislocation core, whose log-divergent stress never stops dominating).
 
 Usage (from the checkout): ``./fvk-env python3 benchmarks/time_to_accuracy.py [--quick]
 [--png FILE]``. Each method is run as a sequence of meshes; a target is "reached" at the first
@@ -76,8 +78,10 @@ def dipole_plate(geometry, degree: int = 3) -> FvKPlate:
 
 
 def dipole_solve(plate, start=None):
-    """The flat state: linear in Phi, one Newton step (rtol above the LU round-off floor)."""
-    return plate.solve(snes_options={"snes_rtol": 1e-8})
+    """The flat state: linear in Phi, one Newton step (rtol above the LU round-off floor; on
+    meshes graded hard at the defects the floor rises above it and Newton takes a second step,
+    which then reuses the first factorisation)."""
+    return plate.solve(snes_options={"snes_rtol": 1e-8, "snes_lag_jacobian": 1000})
 
 
 def dipole_errors(plate) -> dict:
@@ -110,13 +114,16 @@ def edge1_geometry(comm, h: float, refine=None):
                      refine=refine)
 
 
-def edge1_reference(comm, h=0.05, core=(0.01, 0.2), degree=3) -> dict:
-    """A reference for edge1 independent of the compared runs: P3, h = 0.05, refined to 0.01
-    within 0.2 of the dislocation (the earlier study: P3 converged to 2e-5 in max|w|)."""
-    plate = edge1_plate(edge1_geometry(comm, h, {"centre": core}), degree)
-    out = {"dofs": dofs(plate), **edge1_numbers(plate, edge1_solve(plate))}
-    plate.destroy()
-    return out
+def edge1_reference(comm, h0=0.1, max_dofs=2.0e5) -> dict:
+    """The reference for edge1, independent of the compared runs: goal-oriented adaptive P3
+    from h0 until the next mesh would exceed max_dofs; ``spread`` is the change of each number
+    over the last refinement (an upper bound of the reference's own error when the sequence
+    converges faster than halving per step, as its N^-2 does)."""
+    steps = adapt(edge1_geometry(comm, h0), lambda g: edge1_plate(g, 3), steps=30,
+                  max_dofs=max_dofs, solve=edge1_solve, kind="max_deflection")
+    last, before = (edge1_numbers(s.plate, s.state) for s in steps[-1:-3:-1])
+    return {"dofs": steps[-1].dofs, **last,
+            "spread": {k: abs(last[k] - before[k]) / abs(last[k]) for k in last}}
 
 
 def edge1_plate(geometry, degree: int = 2) -> FvKPlate:
@@ -140,7 +147,7 @@ def edge1_numbers(plate, state) -> dict:
         plate.u.x.array[:] = 0.0
         plate.solve()  # the flat state on the same mesh (w stays 0)
         flat = plate.energies()["pi"]
-    return {"max_w": state.max_abs_deflection(), "released": flat - buckled}
+    return {"max_w": state.peak_deflection()[0], "released": flat - buckled}
 
 
 # --- the runs ---------------------------------------------------------------------------------
@@ -162,14 +169,14 @@ def uniform_dipole(comm, hs, degree, order):
     return rows
 
 
-def adaptive_dipole(comm, h0, degree, steps, fraction=0.5, max_dofs=None):
+def adaptive_dipole(comm, h0, degree, steps, fraction=0.5, max_dofs=None, kind="residual"):
     t0 = time.perf_counter()
     geo = dipole_geometry(comm, h0, 2)
     mesh_time = time.perf_counter() - t0
     rows, elapsed = [], mesh_time
     for step in adapt(geo, lambda g: dipole_plate(g, degree), steps=steps, fraction=fraction,
                       max_dofs=max_dofs, solve=dipole_solve, boundary=circle_projection(),
-                      transfer=False):
+                      transfer=False, kind=kind):
         elapsed += step.seconds
         rows.append({"dofs": step.dofs, "eta": step.eta, "seconds": elapsed,
                      **dipole_errors(step.plate)})
@@ -185,11 +192,12 @@ def uniform_edge1(comm, hs, degree=2):
         numbers = edge1_numbers(plate, state)
         rows.append({"h": h, "dofs": dofs(plate), "seconds": time.perf_counter() - t0,
                      **numbers})
+        plate.destroy()
     return rows
 
 
 def adaptive_edge1(comm, h0, steps, degree=2, fraction=0.5, max_dofs=None,
-                   kind="residual_h1"):
+                   kind="max_deflection"):
     t0 = time.perf_counter()
     geo = edge1_geometry(comm, h0)
     rows, elapsed = [], time.perf_counter() - t0
@@ -248,16 +256,24 @@ def main():
     record("dipole P3 curved", uniform_dipole(comm, hs3[:4], 3, 2))
     record("dipole P3 adaptive", adaptive_dipole(comm, 0.2, 3, 3 if quick else 14,
                                                  max_dofs=1.5e5))
-    hs1 = [0.2, 0.1] if quick else [0.1, 0.05, 0.035, 0.025]
-    ref = edge1_reference(comm, *((0.2, (0.05, 0.2), 2) if quick else ()))
-    say(f"edge1 reference (P3, h 0.05, core 0.01; {ref['dofs']} unknowns): max|w| = "
-        f"{ref['max_w']:.8f}, released energy = {ref['released']:.8e}")
-    record("edge1 P2 uniform", uniform_edge1(comm, hs1))
-    record("edge1 P3 uniform", uniform_edge1(comm, [0.3, 0.2] if quick else [0.2, 0.1, 0.07],
-                                             degree=3))
-    record("edge1 P2 adaptive", adaptive_edge1(comm, 0.2 if quick else 0.1, 3 if quick else 12,
-                                               max_dofs=1e5))
-    for name in ("edge1 P2 uniform", "edge1 P3 uniform", "edge1 P2 adaptive"):
+    record("dipole P3 adaptive h1", adaptive_dipole(comm, 0.2, 3, 3 if quick else 14,
+                                                    fraction=0.8, max_dofs=1.5e5,
+                                                    kind="residual_h1"))
+    ref = (edge1_reference(comm, 0.2, 4e3) if quick else edge1_reference(comm))
+    say(f"edge1 reference (goal-adaptive P3, {ref['dofs']} unknowns): max|w| = "
+        f"{ref['max_w']:.9f}, released energy = {ref['released']:.9e}; last-step changes "
+        f"{ref['spread']['max_w']:.1e}, {ref['spread']['released']:.1e} (relative)")
+    hs2 = [0.2, 0.1] if quick else [0.1, 0.05, 0.035, 0.025, 0.018, 0.015, 0.0125]
+    record("edge1 P2 uniform", uniform_edge1(comm, hs2))
+    record("edge1 P3 uniform", uniform_edge1(comm, [0.3, 0.2] if quick else
+                                             [0.2, 0.1, 0.07, 0.05, 0.035], degree=3))
+    record("edge1 P2 adaptive", adaptive_edge1(comm, 0.2 if quick else 0.1, 3 if quick else 30,
+                                               max_dofs=1.5e5))
+    record("edge1 P3 adaptive", adaptive_edge1(comm, 0.2, 3 if quick else 30, degree=3,
+                                               max_dofs=8e4))
+    edge1_runs = ("edge1 P2 uniform", "edge1 P3 uniform", "edge1 P2 adaptive",
+                  "edge1 P3 adaptive")
+    for name in edge1_runs:
         for r in results[name]:
             r["w_err"] = abs(r["max_w"] - ref["max_w"]) / ref["max_w"]
             r["released_err"] = abs(r["released"] - ref["released"]) / abs(ref["released"])
@@ -272,11 +288,12 @@ def main():
     targets = {"energy": 2e-4, "h1": 6e-5, "l2": 1.5e-4}
     say("\ntargets (dipole): unknowns, seconds to reach")
     for key, target in targets.items():
-        for name in ("dipole P3 straight", "dipole P3 curved", "dipole P3 adaptive"):
+        for name in ("dipole P3 straight", "dipole P3 curved", "dipole P3 adaptive",
+                     "dipole P3 adaptive h1"):
             say(f"  {key} <= {target:g}: {name}: {reached(results[name], key, target)}")
     say("targets (edge1): max|w| to 1e-4 relative")
     for key in ("w_err", "released_err"):
-        for name in ("edge1 P2 uniform", "edge1 P3 uniform", "edge1 P2 adaptive"):
+        for name in edge1_runs:
             say(f"  {key} <= 1e-4: {name}: {reached(results[name], key, 1e-4)}")
     say(f"load average at end: {load_end[0]:.2f} {load_end[1]:.2f} {load_end[2]:.2f}")
     if comm.rank == 0 and args.png:

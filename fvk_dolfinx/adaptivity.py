@@ -7,7 +7,10 @@ problem of :mod:`fvk_dolfinx.plate`. Each equation is measured in its own energy
 ``eta^2`` have the units of an energy and add. With ``s`` the stiffness of an equation (D for
 bending, 1/E for the membrane), its cell residual R (strong form: ``div div M(w) - [w, Phi]``,
 ``div div N(Phi) + 1/2 [w, w]``), the jumps of the normal moment ``[[M_nn]]``, of the
-Kirchhoff shear ``[[V_n]] = [[div M . n + d_t M_nt]]`` and of the slope ``[[d_n f]]``::
+shear ``[[V_n]] = [[div M . n + d_t M_nt + q . n]]`` (Kirchhoff's, plus the coupling's flux q:
+``[f, g] = div(cof(Hess g) grad f)``, so ``q = -cof(Hess Phi) grad w`` for w and
+``1/2 cof(Hess w) grad w`` for Phi, the membrane force on the slope) and of the slope
+``[[d_n f]]``::
 
     eta_K^2 = h^4/s |R|^2_K + sum_{F in K} 1/2 (h^3/s |[[V_n]]|^2_F + h/s |[[M_nn]]|^2_F
               + beta-free s/h |[[d_n f]]|^2_F)      (interior facets shared half-half)
@@ -26,6 +29,18 @@ energy norm is infinite (the dual norm of a derivative of a Dirac in H^{-2} dive
 ln(1/h)), so its term would not decrease; the jumps around it already grow where w and Phi are
 singular. Distributed sources (growth, densities) are not in R: the indicator serves point
 defects and the nonlinear coupling, which is what grades meshes to the defects.
+
+The goal-oriented indicator ("max_deflection") is the dual-weighted residual of
+``J(u) = max|w|`` (Becker and Rannacher's DWR): with x* the peak of the state's w and sign its
+sign, the dual state z solves ``J'(u_h)^T z = sign delta_x*`` on w's rows (Newton's symmetric
+Jacobian); then ``J(u) - J(u_h) = -F(u_h)[z - I_h z]`` to first order. z is computed on the
+same plate one degree higher (an interpolant of it would give zero: Galerkin orthogonality),
+I_h is the interpolation onto the plate's own space, and the residual is localised by a DG0
+test function, ``eta_K = |F(u_h)[(z - I_h z) chi_K]|``: the very residual Newton solves, with
+its CIP facet terms, coupling terms and point sources (the dislocation's gradient source
+included, which the energy indicator has to leave out). On edge1 its signed sum is within
+3-8 % of the true error of max|w| (tests/test_adaptivity.py), where the residual indicator,
+dominated by the dislocation core's non-converging energy, marks only the core.
 
 Refinement (:func:`refine_geometry`) gathers the mesh on rank 0, bisects the marked cells with
 dolfinx's (serial) Plaza refinement, and distributes the refined mesh again (ghosted by shared
@@ -53,14 +68,16 @@ from dolfinx import fem
 
 from fvk_dolfinx import compat, energy
 from fvk_dolfinx.geometry import Geometry, _make_geometry
-from fvk_dolfinx.point_sources import _owned_cells_containing
+from fvk_dolfinx.point_sources import PointSource, _global_counts, _owned_cells_containing
 
-__all__ = ["AdaptStep", "INDICATORS", "adapt", "circle_projection", "dorfler_mark", "indicator",
-           "refine_case", "refine_geometry", "total", "transfer_state"]
+__all__ = ["AdaptStep", "INDICATORS", "adapt", "circle_projection",
+           "dorfler_mark", "dual_solution", "indicator", "refine_case", "refine_geometry",
+           "total", "transfer_state"]
 
 # "residual": eta_K in the energy norm; "residual_h1": the same times h_K, an H1-type weighting
-# (duality: the H1 error of a fourth-order problem is locally h times its energy error).
-INDICATORS = ("residual", "residual_h1")
+# (duality: the H1 error of a fourth-order problem is locally h times its energy error);
+# "max_deflection": goal oriented (dual weighted) for max|w|.
+INDICATORS = ("residual", "residual_h1", "max_deflection")
 
 
 # --- the indicator ----------------------------------------------------------------------------
@@ -78,11 +95,19 @@ def _shear(M, n):
     return ufl.dot(ufl.div(M), n) + dM[i, j, k] * n[i] * t[j] * t[k]
 
 
-def _equation_terms(f, op, stiffness, residual, h, n, v, dx, dS):
-    """Cell and interior-facet parts of eta^2 for one equation (see the module docstring)."""
+def _stress_flux(g, f):
+    """``cof(Hess g) grad f``, whose divergence is the bracket ``[f, g]``."""
+    return ufl.dot(energy.cofactor(ufl.grad(ufl.grad(g))), ufl.grad(f))
+
+
+def _equation_terms(f, op, stiffness, residual, flux, h, n, v, dx, dS):
+    """Cell and interior-facet parts of eta^2 for one equation (see the module docstring);
+    ``flux`` is the coupling's part of the equation's shear flux (``[f, g] = div(cof(Hess g)
+    grad f)``), whose jump adds to the Kirchhoff shear's."""
     M = op(f)
     jump_nn = energy.normal_normal(M("+"), n("+")) - energy.normal_normal(M("-"), n("+"))
-    jump_v = _shear(M("+"), n("+")) + _shear(M("-"), n("-"))
+    jump_v = (_shear(M("+"), n("+")) + _shear(M("-"), n("-"))
+              + ufl.dot(flux("+"), n("+")) + ufl.dot(flux("-"), n("-")))
     hF = ufl.avg(h)
     cell = h**4 / stiffness * residual**2 * v * dx
     facets = (hF**3 / stiffness * jump_v**2 + hF / stiffness * jump_nn**2
@@ -90,8 +115,9 @@ def _equation_terms(f, op, stiffness, residual, h, n, v, dx, dS):
     return cell + facets
 
 
-def _boundary_terms(plate, w, phi, h, n, v):
-    """The residuals of the boundary conditions that are imposed weakly (natural or Nitsche)."""
+def _boundary_terms(plate, w, phi, flux, h, n, v):
+    """The residuals of the boundary conditions that are imposed weakly (natural or Nitsche);
+    ``flux``: the coupling's part of w's shear flux."""
     D, E = plate.D, plate.E
     ds = plate._ds
     terms = 1.0 / (E * h) * ufl.dot(ufl.grad(phi), n) ** 2 * v * ds  # Nitsche d_n Phi = 0
@@ -99,7 +125,7 @@ def _boundary_terms(plate, w, phi, h, n, v):
     kinds = {k: plate._edge_tags((k,)) for k in ("free", "clamped", "simply_supported")}
     if kinds["free"]:
         terms += (h / D * energy.normal_normal(M, n) ** 2
-                  + h**3 / D * _shear(M, n) ** 2) * v * ds(kinds["free"])
+                  + h**3 / D * (_shear(M, n) + ufl.dot(flux, n)) ** 2) * v * ds(kinds["free"])
     if kinds["simply_supported"]:
         terms += h / D * energy.normal_normal(M, n) ** 2 * v * ds(kinds["simply_supported"])
     if kinds["clamped"]:
@@ -125,58 +151,187 @@ def _point_terms(plate, eta2: np.ndarray, h: np.ndarray) -> None:
                 eta2[cell] += h[cell] ** 2 / stiffness[field_index] * c**2
 
 
-def indicator(plate, state=None, kind: str = "residual") -> fem.Function:
-    """The residual indicator eta_K^2 per cell (a DG0 Function) at a state of the plate.
-
-    Args:
-        plate: an :class:`fvk_dolfinx.plate.FvKPlate`.
-        state: an FvKState of it (default: the plate's current state ``plate.u``).
-        kind: "residual" (energy norm, the module docstring) or "residual_h1" (each eta_K^2
-            times h_K^2: for quantities such as max|w| next to a singularity whose energy
-            norm does not converge, e.g. an edge dislocation's core, where the energy-norm
-            terms around the core do not decrease and Dörfler would mark only them).
-
-    Returns:
-        DG0 Function ``eta2`` with ``eta2[K] = eta_K^2`` (energy units, at the strength lam
-        of the state). Its owned values sum to the global ``eta^2`` (collective).
-    """
-    if kind not in INDICATORS:
-        raise ValueError(f"indicator {kind!r} is not known; allowed: {', '.join(INDICATORS)}")
-    u = plate.u if state is None else state.u
-    w, phi = ufl.split(u)
+def _residual_values(plate, fields, residuals, fluxes) -> np.ndarray:
+    """eta_K^2 per owned cell, without point terms, of fields (w, Phi) whose strong
+    residuals are ``residuals`` and coupling fluxes ``fluxes`` (w's and Phi's equations)."""
+    (w, phi), (r_w, r_phi), (q_w, q_phi) = fields, residuals, fluxes
     msh = plate.mesh
     DG0 = fem.functionspace(msh, ("DG", 0))
     v = ufl.TestFunction(DG0)
     n, h = ufl.FacetNormal(msh), plate.cell_size
     dx, dS = plate._dx, plate._dS
-    r_w = ufl.div(ufl.div(plate.bending_moments(w))) - energy.bracket(w, phi)
-    r_phi = ufl.div(ufl.div(plate.membrane_compliance(phi))) + 0.5 * energy.bracket(w, w)
-    form = (_equation_terms(w, plate.bending_moments, plate.D, r_w, h, n, v, dx, dS)
-            + _equation_terms(phi, plate.membrane_compliance, 1.0 / plate.E, r_phi, h, n, v,
-                              dx, dS)
-            + _boundary_terms(plate, w, phi, h, n, v))
-    eta2 = fem.Function(DG0, name="eta2")
+    form = (_equation_terms(w, plate.bending_moments, plate.D, r_w, q_w, h, n, v, dx, dS)
+            + _equation_terms(phi, plate.membrane_compliance, 1.0 / plate.E, r_phi, q_phi, h,
+                              n, v, dx, dS)
+            + _boundary_terms(plate, w, phi, q_w, h, n, v))
+    out = fem.Function(DG0)
     vec = fem.assemble_vector(fem.form(form))
     vec.scatter_reverse(dolfinx.la.InsertMode.add)
-    eta2.x.array[:] = vec.array
-    values, h = _cell_values(eta2), _cell_values(plate.cell_size)
+    out.x.array[:] = vec.array
+    return _cell_values(out)
+
+
+def _primal_values(plate, state) -> np.ndarray:
+    """The energy-norm eta_K^2 per owned cell of a state (module docstring)."""
+    u = plate.u if state is None else state.u
+    w, phi = ufl.split(u)
+    r_w = ufl.div(ufl.div(plate.bending_moments(w))) - energy.bracket(w, phi)
+    r_phi = ufl.div(ufl.div(plate.membrane_compliance(phi))) + 0.5 * energy.bracket(w, w)
+    fluxes = (-_stress_flux(phi, w), 0.5 * _stress_flux(w, w))
+    values = _residual_values(plate, (w, phi), (r_w, r_phi), fluxes)
     # The point values scale with the strength lam of the state.
     lam = plate.lam if state is None else state.lam
     points = np.zeros(len(values))
-    _point_terms(plate, points, h)
-    values += lam**2 * points
-    if kind == "residual_h1":
-        values *= h**2
+    _point_terms(plate, points, _cell_values(plate.cell_size))
+    return values + lam**2 * points
+
+
+def _as_state(plate, state):
+    from fvk_dolfinx.state import FvKState
+
+    return FvKState(plate, plate.u, plate.lam) if state is None else state
+
+
+def dual_solution(plate, state, point, sign: float = 1.0) -> fem.Function:
+    """The dual (adjoint) state z of the goal ``sign * w(point)``: ``J(u)^T z = sign
+    delta_point`` on w's rows, with J Newton's Jacobian at the state (symmetric: the Hessian of
+    Pi) and its Dirichlet rows; one factorisation (collective)."""
+    from dolfinx.fem.petsc import set_bc
+
+    state = _as_state(plate, state)
+    J = plate.create_jacobian()
+    plate.jacobian(state.u.x.petsc_vec, state.lam, J)
+    b = PointSource(plate.W.sub(0), np.asarray(point, dtype=float).reshape(1, -1),
+                    values=[sign]).vector()
+    set_bc(b, plate.bcs, alpha=0.0)  # homogeneous constraints: zero on the Dirichlet rows
+    z = fem.Function(plate.W, name="dual")
+    # MUMPS's LDL^T of this indefinite matrix may pivot past its workspace estimate (INFOG(1)
+    # -9, seen on 2 ranks with P4): give it twice the estimate's room unless told otherwise.
+    ksp = plate._ksp(J, "dual_", {"mat_mumps_icntl_14": 100} | dict(plate.petsc_options))
+    ksp.solve(b, z.x.petsc_vec)
+    z.x.scatter_forward()
+    reason, info = ksp.getConvergedReason(), ""
+    if reason < 0 and ksp.getPC().getFactorSolverType() == "mumps":
+        factor = ksp.getPC().getFactorMatrix()
+        info = f", MUMPS INFOG(1) {factor.getMumpsInfog(1)}, INFOG(2) {factor.getMumpsInfog(2)}"
+    for obj in (ksp, J, b):
+        obj.destroy()
+    if reason < 0:
+        raise RuntimeError(f"dual_solution: the linear solve failed (KSP reason {reason}{info})")
+    return z
+
+
+def _into(u: fem.Function, plate) -> fem.Function:
+    """A mixed (w, Phi) Function interpolated, field by field, into ``plate``'s mixed space
+    (the same mesh)."""
+    out = fem.Function(plate.W)
+    for i, (V, dofs) in enumerate(plate.V):
+        f = fem.Function(V)
+        f.interpolate(u.sub(i).collapse())
+        out.x.array[dofs] = f.x.array
+    out.x.scatter_forward()
+    return out
+
+
+def _enriched(plate):
+    """The same plate one polynomial degree higher (the dual's space of the weights)."""
+    from fvk_dolfinx.plate import FvKPlate
+
+    return FvKPlate(plate.geometry, plate.material, plate.defects, edges=plate.edge_kinds,
+                    pins=plate.pins, degree=plate.degree + 1, strength=plate.lam,
+                    petsc_options=plate.petsc_options,
+                    options_prefix=plate.options_prefix + "enriched_")
+
+
+def _goal_values(plate, state) -> tuple[np.ndarray, float]:
+    """Dual-weighted residual of the goal max|w| per owned cell, and its signed global sum.
+
+    ``J(u) - J(u_h) = -F(u_h)[z - I_h z]`` to first order, with z the dual state of
+    ``sign w(x*)`` (x*: the peak of the state's w), approximated on the plate one degree
+    higher, and I_h its interpolant on the plate's own space; ``F(u_h)[(z - I_h z) chi_K]``
+    is the part of cell K (a DG0 test function splits the facet terms between their cells;
+    point sources go to the cells that hold them).
+    """
+    state = _as_state(plate, state)
+    point = state.peak_deflection()[1]
+    sign = 1.0 if state.evaluate("deflection", [point])[0] >= 0 else -1.0
+    rich = _enriched(plate)
+    try:
+        z = dual_solution(rich, type(state)(rich, _into(state.u, rich), state.lam), point, sign)
+        weight = fem.Function(rich.W)
+        weight.x.array[:] = z.x.array - _into(_into(z, plate), rich).x.array
+        DG0 = fem.functionspace(plate.mesh, ("DG", 0))
+        v0, v = ufl.TestFunction(DG0), ufl.TestFunction(plate.W)
+        local = ufl.replace(ufl.derivative(plate.Pi, plate._at, v), {v: weight * v0})
+        plate._set_state(state.u.x.petsc_vec, state.lam)
+        out = fem.Function(DG0)
+        vec = fem.assemble_vector(fem.form(local))
+        vec.scatter_reverse(dolfinx.la.InsertMode.add)
+        out.x.array[:] = vec.array
+        values = _cell_values(out)
+        for source in plate._point_sources:
+            index = source.V.component()[0]
+            cells = _owned_cells_containing(plate.mesh, source.points)
+            counts = _global_counts(plate.comm, cells)
+            for k, point_cells in enumerate(cells):
+                one = PointSource(rich.W.sub(index), source.points[k:k + 1],
+                                  values=state.lam * source.values[k:k + 1],
+                                  gradients=state.lam * source.gradients[k:k + 1])
+                share = one.evaluate(weight) / counts[k]
+                for cell in point_cells:
+                    values[cell] += share
+    finally:
+        rich.destroy()
+    estimate = -plate.comm.allreduce(float(values.sum()), op=MPI.SUM)
+    return np.abs(values), estimate
+
+
+def indicator(plate, state=None, kind: str = "residual") -> fem.Function:
+    """The error indicator per cell (a DG0 Function) at a state of the plate.
+
+    Args:
+        plate: an :class:`fvk_dolfinx.plate.FvKPlate`.
+        state: an FvKState of it (default: the plate's current state ``plate.u``).
+        kind: "residual" (energy norm, the module docstring), "residual_h1" (each eta_K^2
+            times h_K^2, an H1-type weighting), or "max_deflection": goal oriented, the dual
+            weighted residual of ``max|w|`` (:func:`dual_solution` on the plate one degree
+            higher). The goal-oriented one is the one for max|w| next to an edge dislocation,
+            whose energy norm diverges at the core: the energy indicator marks only the core
+            there, while the dual weights measure how much the goal feels each cell's residual.
+
+    Returns:
+        DG0 Function: for the energy kinds ``eta2`` with ``eta2[K] = eta_K^2`` (energy units,
+        at the strength lam of the state), whose owned values sum to the global ``eta^2``;
+        for "max_deflection" ``eta_goal`` with ``|F(u_h)[(z - I_h z) chi_K]|`` (the units of
+        w) and an attribute ``estimate``, the signed estimate of ``max|w|_exact - max|w|_h``
+        (docs/VALIDATION.md: its effectivity on edge1). :func:`total` gives the global
+        estimate of either. Collective.
+    """
+    if kind not in INDICATORS:
+        raise ValueError(f"indicator {kind!r} is not known; allowed: {', '.join(INDICATORS)}")
+    if kind == "max_deflection":
+        values, estimate = _goal_values(plate, state)
+    else:
+        values = _primal_values(plate, state)
+        if kind == "residual_h1":
+            values *= _cell_values(plate.cell_size) ** 2
+    DG0 = fem.functionspace(plate.mesh, ("DG", 0))
+    eta2 = fem.Function(DG0, name="eta_goal" if kind == "max_deflection" else "eta2")
     eta2.x.array[DG0.dofmap.list[: len(values), 0]] = values
     eta2.x.scatter_forward()
+    if kind == "max_deflection":
+        eta2.estimate = estimate
     return eta2
 
 
 def total(eta2: fem.Function) -> float:
-    """The global estimate ``eta = sqrt(sum_K eta_K^2)`` (collective)."""
+    """The global estimate (collective): ``eta = sqrt(sum_K eta_K^2)`` of an energy kind, the
+    sum of the goal-oriented one's ``|F(u_h)[(z - I_h z) chi_K]|`` (a bound of the goal's
+    error, above the signed ``estimate`` by the cancellations between cells)."""
     n_owned = eta2.function_space.dofmap.index_map.size_local
     comm = eta2.function_space.mesh.comm
-    return float(np.sqrt(comm.allreduce(float(eta2.x.array[:n_owned].sum()), op=MPI.SUM)))
+    s = comm.allreduce(float(eta2.x.array[:n_owned].sum()), op=MPI.SUM)
+    return float(s if eta2.name == "eta_goal" else np.sqrt(s))
 
 
 def dorfler_mark(eta2: fem.Function, fraction: float) -> np.ndarray:
@@ -209,13 +364,6 @@ def _coordinate_mesh(order: int) -> ufl.Mesh:
     return ufl.Mesh(basix.ufl.element("Lagrange", "triangle", order, shape=(2,)))
 
 
-def _facet_nodes(msh, facets: np.ndarray) -> np.ndarray:
-    """Geometry nodes of facets (DOLFINx 0.9 fails on an empty list: a floating-point trap)."""
-    if len(facets) == 0:
-        return np.zeros((0, msh.geometry.cmap.degree + 1), dtype=np.int32)
-    return dolfinx.mesh.entities_to_geometry(msh, msh.topology.dim - 1, facets)
-
-
 def _gather(geometry: Geometry, marked: np.ndarray):
     """Rank 0: the global cells (vertex ids, node coordinates, tag, marker) and tagged facets."""
     msh = geometry.mesh
@@ -233,7 +381,7 @@ def _gather(geometry: Geometry, marked: np.ndarray):
     ft = geometry.facet_tags
     n_owned_f = msh.topology.index_map(tdim - 1).size_local
     keep = ft.indices < n_owned_f
-    fnodes = _facet_nodes(msh, ft.indices[keep])[:, :2]
+    fnodes = compat.entities_to_geometry(msh, 1, ft.indices[keep])[:, :2]
     local = (gids[nodes[:, :3]], msh.geometry.x[nodes][:, :, :2], tag, flag,
              np.sort(gids[fnodes], axis=1), ft.values[keep])
     parts = msh.comm.gather(local, root=0)
@@ -263,7 +411,7 @@ def _serial_tags(skeleton, ids, cell_tag, facet_keys, facet_values):
     skeleton.topology.create_entities(tdim - 1)
     skeleton.topology.create_connectivity(tdim - 1, tdim)
     nf = skeleton.topology.index_map(tdim - 1).size_local
-    fnodes = dolfinx.mesh.entities_to_geometry(skeleton, tdim - 1, np.arange(nf, dtype=np.int32))
+    fnodes = compat.entities_to_geometry(skeleton, 1, np.arange(nf, dtype=np.int32))
     # skeleton node -> its input node i -> the gathered (global) vertex id ids[i]
     keys = np.sort(ids[skeleton.geometry.input_global_indices[fnodes]], axis=1)
     base = int(ids.max()) + 1  # a facet's key: its two vertex ids as one integer
@@ -309,7 +457,7 @@ def _project_boundary(fine, cells, x, order, boundary) -> None:
     ``boundary`` (x (n, 2) -> points on the true boundary), in place."""
     fine.topology.create_connectivity(1, 2)
     exterior = dolfinx.mesh.exterior_facet_indices(fine.topology)
-    nodes = [_facet_nodes(fine, exterior).ravel()]
+    nodes = [compat.entities_to_geometry(fine, 1, exterior).ravel()]
     if order == 2:
         e_of, c2e = fine.topology.connectivity(1, 2), fine.topology.connectivity(2, 1)
         for f in exterior:
@@ -359,7 +507,7 @@ def _refine_on_root(data, order, boundary=None):
         x = np.array(x, dtype=float)
         _project_boundary(fine, cells, x, order, boundary)
     fine.topology.create_connectivity(1, 2)
-    fnodes = _facet_nodes(fine, ft1.indices)  # vertex nodes (P1 skeleton)
+    fnodes = compat.entities_to_geometry(fine, 1, ft1.indices)  # vertex nodes (P1 skeleton)
     if order == 2:
         e_of = fine.topology.connectivity(1, 2)
         c2e = fine.topology.connectivity(2, 1)

@@ -42,7 +42,8 @@ The schema (every table but ``[geometry]``, ``[material]`` and ``[supports]`` is
     [output]          fields (true), pictures (true), format = "vtx" | "xdmf",
                       probe_radius (0.25)
     [continuation]    start, target, ds, ds_max, max_steps, switch_branch (true)
-    [refinement]      indicator ("residual" | "residual_h1"), steps (4), fraction (0.5),
+    [refinement]      indicator ("residual" | "residual_h1" | "max_deflection"), steps (4),
+                      fraction (0.5),
                       max_dofs (none):
                       adaptive mark-and-refine after the solve (fvk_dolfinx.adaptivity)
 
@@ -76,6 +77,16 @@ import numpy as np
 import ufl
 from dolfinx import fem
 
+from fvk_dolfinx.adaptivity import INDICATORS
+from fvk_dolfinx.equilibria import (  # the stable-state search and the modes live there
+    STRATEGIES,
+    _deflection_dofs,
+    buckling_mode,
+    buckling_modes,
+    find_stable_state,
+    is_w_symmetric,
+)
+
 __all__ = [
     "BUILDERS",
     "DEFECT_KEYS",
@@ -101,7 +112,7 @@ __all__ = [
 
 BUILDERS = ("paper_plate", "rectangle", "disc", "polygon", "msh")
 EDGE_KINDS = ("free", "clamped", "simply_supported")
-INITIAL = ("deflation", "search", "flat", "bump", "shapes", "ramp")  # equilibria.STRATEGIES
+INITIAL = STRATEGIES  # [solver] initial: the strategies of equilibria.find_stable_state
 PAPER_CASES = ("centre_point", "line_y1", "lines_x1_y1", "loop")
 PAPER_POINTS = {
     "centre": (1.0, 1.0),
@@ -1040,7 +1051,7 @@ def _check_refinement(ck: _Checker, data: Any) -> dict | None:
     path = ("refinement",)
     data = ck.table(data, path, REFINEMENT_KEYS)
     return {"indicator": ck.string(data, path, "indicator", "residual",
-                                      choices=("residual", "residual_h1")),
+                                      choices=INDICATORS),
             "steps": ck.number(data, path, "steps", 4, integer=True, low=1),
             "fraction": ck.number(data, path, "fraction", 0.5, low=0.0, low_open=True, high=1.0),
             "max_dofs": ck.number(data, path, "max_dofs", None, integer=True, low=1)}
@@ -1188,11 +1199,13 @@ def _mesh_boundary_distance(geo, xy: Sequence[float]) -> float:
     """Distance from ``xy`` to the mesh's boundary facets (collective)."""
     import dolfinx
 
+    from fvk_dolfinx import compat
+
     msh = geo.mesh
     fdim = msh.topology.dim - 1
     msh.topology.create_connectivity(fdim, fdim + 1)
     facets = dolfinx.mesh.exterior_facet_indices(msh.topology)
-    nodes = dolfinx.mesh.entities_to_geometry(msh, fdim, facets, False)
+    nodes = compat.entities_to_geometry(msh, fdim, facets)  # none on a rank without boundary
     best = math.inf
     x = msh.geometry.x
     for ends in nodes:
@@ -1249,21 +1262,6 @@ def build_plate(case: Case, geometry, options_prefix: str = "fvk_case_"):
                     options_prefix=options_prefix)
 
 
-# --- looking for a stable state: in fvk_dolfinx.equilibria (issue 12), re-exported here -------
-
-from fvk_dolfinx.equilibria import (  # noqa: E402, F401
-    _better,
-    _bump,
-    _deflection_dofs,
-    _perturbed,
-    _SchurInverse,
-    _typical_shapes,
-    buckling_mode,
-    buckling_modes,
-    find_stable_state,
-    is_w_symmetric,
-)
-
 # --- numbers out ---------------------------------------------------------------------------------
 
 
@@ -1275,7 +1273,9 @@ def state_summary(state, probe_radius: float = 0.25) -> dict:
     """Numbers of a state: everything of ``state.summary()`` plus what the paper's claims are
     checked on (collective).
 
-    Keys: ``max_abs_w``, ``w_extreme`` (the signed value of largest magnitude), energies
+    Keys: ``max_abs_w`` (at the nodes), ``peak_abs_w`` (the peak of the finite-element w,
+    between the nodes: ``FvKState.peak_deflection``), ``w_extreme`` (the signed nodal value of
+    largest magnitude), energies
     (``bending``, ``stretching``, ``pi``), ``stability``, ``newton_iterations``,
     ``slope_jumps`` (curve -> mean ``-[[d_n w]]``), ``points`` (name -> w there),
     ``gaussian_curvature_near`` (point name -> mean of det(Hess w) over the disc of radius
@@ -1292,6 +1292,7 @@ def state_summary(state, probe_radius: float = 0.25) -> dict:
     base = state.summary()
     out: dict[str, Any] = {
         "max_abs_w": base["max_abs_w"],
+        "peak_abs_w": state.peak_deflection()[0],
         "w_extreme": plate._signed_extreme(_owned_w(state)),
         "bending": base["bending"], "stretching": base["stretching"], "pi": base["pi"],
         "energy_depends_on_mesh": base["energy_depends_on_mesh"],
@@ -1415,12 +1416,9 @@ def _mesh_diameter(mesh) -> float:
 
 
 def _is_solver_failure(e: Exception) -> bool:
+    from fvk_dolfinx.continuation import ContinuationError
     from fvk_dolfinx.newton import NewtonError
 
-    try:
-        from fvk_dolfinx.continuation import ContinuationError
-    except ImportError:  # pragma: no cover - the engine is part of the package
-        ContinuationError = NewtonError  # noqa: N806
     # the search raises RuntimeError("Newton does not converge ...") when no start converges
     return isinstance(e, NewtonError | ContinuationError) or (
         type(e) is RuntimeError and "Newton" in str(e))
@@ -1581,11 +1579,7 @@ def _run_continuation(case: Case, plate, out_dir: pathlib.Path, log, resume: boo
     (:meth:`~fvk_dolfinx.continuation.Continuation.resume`; at once done if it had stopped on
     the target); the branch (``NAME_branch``) from its checkpoint if it had started, else it
     is started from the path's first bifurcation as in a fresh run."""
-    try:
-        from fvk_dolfinx.continuation import Continuation, Settings
-    except ImportError as e:  # the engine is missing in this installation
-        raise NotImplementedError("[continuation] is not available yet: "
-                                  f"fvk_dolfinx.continuation cannot be imported ({e})") from None
+    from fvk_dolfinx.continuation import Continuation, Settings
     from fvk_dolfinx.state import FvKState
 
     c = case.continuation

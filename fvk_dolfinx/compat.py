@@ -16,6 +16,10 @@ Changes from 0.9 to 0.10/0.11 handled here:
 * ``FiniteElement.interpolation_points`` is a property (0.9: a method).
 * ``FunctionSpace.collapse`` maps dofs by a list of arrays, one per cell type (0.9: a flat
   list of ints); silently wrong as an index, so it is unified here.
+
+And one 0.9 defect: ``mesh.entities_to_geometry`` with an empty entity list (a rank holding no
+boundary facet, say) divides by zero and kills the process with SIGFPE; guarded here for every
+version.
 """
 
 from __future__ import annotations
@@ -134,6 +138,21 @@ def linear_problem(a, L, bcs, petsc_options: dict, prefix: str):
         return dolfinx.fem.petsc.LinearProblem(
             a, L, bcs=bcs, petsc_options=petsc_options, petsc_options_prefix=prefix)
     return dolfinx.fem.petsc.LinearProblem(a, L, bcs=bcs, petsc_options=petsc_options)
+
+
+def entities_to_geometry(msh, dim: int, entities, permute: bool = False) -> np.ndarray:
+    """The geometry nodes of the (local) `dim`-entities, (n, nodes per entity) int32.
+
+    ``dolfinx.mesh.entities_to_geometry``, except that an empty `entities` gives an empty
+    (0, nodes per entity) array instead of a floating-point trap (DOLFINx 0.9). The vertices
+    come first in each row. Not collective: ranks may call it with different (or no) entities.
+    The connectivity ``dim -> tdim`` must exist (``msh.topology.create_connectivity``).
+    """
+    entities = np.asarray(entities, dtype=np.int32)
+    if len(entities) == 0:
+        nodes = msh.geometry.cmap.create_dof_layout().num_entity_closure_dofs(dim)
+        return np.zeros((0, nodes), dtype=np.int32)
+    return dolfinx.mesh.entities_to_geometry(msh, dim, entities, permute)
 
 
 def interpolation_points(V):

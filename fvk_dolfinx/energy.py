@@ -125,7 +125,9 @@ def coupling_energy(deflection, airy, dx, dS=None, ds=None, sign=-1.0):
     n = ufl.FacetNormal(mesh)
     t = ufl.as_vector([-n[1], n[0]])
     if dS is not None:
-        dt_w = ufl.dot(ufl.grad(deflection)("+"), t("+"))
+        # d_t w is the same on both sides (w is C0); the average makes the terms' derivative
+        # fall half on each cell, whichever is '+' (a partition-independent localisation)
+        dt_w = ufl.dot(ufl.avg(ufl.grad(deflection)), t("+"))
         energy += sign * 0.5 * slope_jump(airy, n) * dt_w**2 * dS
     if ds is not None:
         dt_w = ufl.dot(ufl.grad(deflection), t)

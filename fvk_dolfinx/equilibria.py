@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import pathlib
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -34,7 +33,7 @@ import numpy as np
 import ufl
 from dolfinx import fem
 
-from fvk_dolfinx.buckling import fix_mode_sign
+from fvk_dolfinx.buckling import _bounding_box, fix_mode_sign
 
 __all__ = [
     "STRATEGIES",
@@ -125,7 +124,7 @@ def buckling_modes(plate, state, nev: int | None = None) -> list[tuple[float, fe
     iset = PETSc.IS().createGeneral(imap.local_to_global(owned).astype(PETSc.IntType), comm=comm)
     ksp = plate._ksp(J, "mode_")  # the plate's MUMPS factorisation (LDL^T), solves only
     ctx = _SchurInverse(ksp, J, iset)
-    n_global = iset.getSizes()[1] if hasattr(iset, "getSizes") else comm.allreduce(n0)
+    n_global = iset.getSizes()[1]
     op = PETSc.Mat().createPython(((n0, n_global), (n0, n_global)), ctx, comm=comm)
     op.setUp()
     eps = SLEPc.EPS().create(comm)
@@ -242,7 +241,7 @@ def find_stable_state(plate, *, initial: str = "deflation", amplitude: float | N
     log = log or (lambda _m: None)
     if bump_site is None:  # (the case runner passes None when the case file names no site)
         points = getattr(plate.geometry, "points", {})
-        bump_site = "centre" if "centre" in points else tuple(0.5 * sum(_plate_size(plate)))
+        bump_site = "centre" if "centre" in points else tuple(0.5 * sum(_bounding_box(plate)))
     if initial == "deflation":
         return _deflation_search(plate, amplitude, bump_site, snes_options, exhaustive, log)
     info = {"flat_stability": None, "rounds": 0, "newton_solves": 0, "newton_iterations": 0,
@@ -831,20 +830,22 @@ class EquilibriaResult:
         return out
 
     def write_csv(self, path, comm=None) -> pathlib.Path:
-        """The table as CSV (written on rank 0; collective only through ``comm``)."""
+        """The table as CSV (written on rank 0, atomically; collective over ``comm``, default
+        the plates'); a failure is raised on every rank."""
         import csv
 
-        path = pathlib.Path(path)
+        from fvk_dolfinx.io import atomic_write
+
         comm = comm or (self.found[0].state.plate.comm if self.found else MPI.COMM_WORLD)
         rows = self.table()
-        if comm.rank == 0:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with open(path, "w", newline="") as f:
+
+        def write(tmp):
+            with open(tmp, "w", newline="") as f:
                 writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["index"])
                 writer.writeheader()
                 writer.writerows(rows)
-        comm.barrier()
-        return path
+
+        return atomic_write(comm, path, write, collective=False)
 
     def contact_sheet(self, path, *, ncols: int = 4, title: str = "") -> pathlib.Path:
         """Warped-w pictures of every equilibrium, one scale (collective)."""
@@ -874,13 +875,6 @@ def _mirror_w(plate, state) -> fem.Function:
     return u
 
 
-def _plate_size(plate) -> tuple[np.ndarray, np.ndarray]:
-    """The bounding box (min, max) of the mesh, on every rank."""
-    from fvk_dolfinx.buckling import _bounding_box
-
-    return _bounding_box(plate)
-
-
 def default_amplitudes(plate, state=None) -> tuple[float, ...]:
     """The perturbation ladder (max norm) along a unit mode: the thickness ``t`` (see
     :func:`plate_scales`), ``3 t`` and a tenth of the plate's size ``L`` (bounding-box
@@ -891,7 +885,7 @@ def default_amplitudes(plate, state=None) -> tuple[float, ...]:
     perturbs, so the ladder only has to reach the right basin.
     """
     t, _ = plate_scales(plate)
-    lo, hi = _plate_size(plate)
+    lo, hi = _bounding_box(plate)
     size = float(np.hypot(*(hi - lo)))
     ladder = [t, 3.0 * t, 0.1 * size]
     if state is not None and state.max_abs_deflection() > 0:
@@ -909,7 +903,7 @@ class _Families:
     the mirrored solution by a rigid motion)."""
 
     def __init__(self, plate, w_symmetric: bool, n: int = 9):
-        lo, hi = _plate_size(plate)
+        lo, hi = _bounding_box(plate)
         c = 0.5 * (lo + hi)
         g = np.linspace(-0.9, 0.9, n)
         X, Y = np.meshgrid(c[0] + 0.5 * (hi[0] - lo[0]) * g, c[1] + 0.5 * (hi[1] - lo[1]) * g)
@@ -1091,7 +1085,7 @@ def equilibria(plate, *, starts: Sequence[str] = ("flat", "modes", "shapes"),
         return tasks
 
     def shape_tasks():
-        site = shapes_site if shapes_site is not None else 0.5 * sum(_plate_size(plate))
+        site = shapes_site if shapes_site is not None else 0.5 * sum(_bounding_box(plate))
         flat0 = _state_of(plate, zero.x.petsc_vec, lam)
         tasks = []
         for rung, a in enumerate(amplitudes or default_amplitudes(plate)):
@@ -1412,13 +1406,8 @@ def deflated_continuation(problem, lams: Sequence[float], output_dir, name: str 
         for _, x in previous:
             x.destroy()
         _dc_commit(comm, problem, ck_path, out, name, k + 1, lams, branches, table)
-        if comm.rank == 0:
-            from fvk_dolfinx.continuation import plot_diagram
-
-            axis = functional or ("signed_w_max" if "signed_w_max" in names else None)
-            plot_diagram([b.points for b in branches], png_path, axis,
-                         labels=[f"branch {b.id}" for b in branches], title=name)
-        comm.barrier()
+        _diagram(comm, branches, png_path,
+                 functional or ("signed_w_max" if "signed_w_max" in names else None), name)
     if saved is not None:
         problem.u.x.array[:] = saved[0]
         problem.lam = saved[1]
@@ -1501,13 +1490,30 @@ class _DCTable:
         self.rows += 1
 
 
+def _diagram(comm, branches, png_path, axis, title) -> None:
+    """The bifurcation diagram, drawn on rank 0; its failure is raised on every rank (collective:
+    the other ranks wait for it, no deadlock)."""
+    from fvk_dolfinx.continuation import plot_diagram
+
+    error = None
+    if comm.rank == 0:
+        try:
+            plot_diagram([b.points for b in branches], png_path, axis,
+                         labels=[f"branch {b.id}" for b in branches], title=title)
+        except Exception as e:  # noqa: BLE001 - re-raised on every rank below
+            error = f"{type(e).__name__}: {e}"
+    error = comm.bcast(error, root=0)
+    if error is not None:
+        raise RuntimeError(f"drawing {png_path} failed on rank 0: {error}")
+
+
 def _dc_commit(comm, problem, ck_path, out, name, k, lams, branches, table):
     """Write each branch's last state and the checkpoint json (atomically, renamed last)."""
     import json
 
+    from fvk_dolfinx.io import atomic_write
+
     files = {}
-    if hasattr(problem, "checkpoint_layout"):  # collective (and cached): the plate's
-        problem.checkpoint_layout()  # write_state calls it on rank 0 alone
     for b in branches:
         if b.x is not None:
             f = f"{name}_branch_{b.id}.dat"
@@ -1518,12 +1524,12 @@ def _dc_commit(comm, problem, ck_path, out, name, k, lams, branches, table):
             "branches": [{"id": b.id, "born": b.born, "how": b.how, "lam": b.lam,
                           "active": b.active, "end": b.end, "state": files.get(b.id)}
                          for b in branches]}
-    if comm.rank == 0:
-        tmp = str(ck_path) + ".tmp"
+
+    def write(tmp):
         with open(tmp, "w") as f:
             json.dump(data, f, indent=1)
-        os.replace(tmp, ck_path)
-    comm.barrier()
+
+    atomic_write(comm, ck_path, write, collective=False)
 
 
 def _dc_restore(problem, ck_path, out, branches, table, names, lams) -> int:
@@ -1534,8 +1540,17 @@ def _dc_restore(problem, ck_path, out, branches, table, names, lams) -> int:
     from fvk_dolfinx.continuation import PathPoint
 
     comm = problem.comm
-    data = json.loads(ck_path.read_text()) if comm.rank == 0 else None
-    data = comm.bcast(data, root=0)
+    data, rows, error = None, None, None
+    if comm.rank == 0:  # a missing or bad file must fail on every rank, not hang the others
+        try:
+            data = json.loads(ck_path.read_text())
+            with open(table.path, newline="") as f:
+                rows = list(csv.reader(f))
+        except (OSError, ValueError) as e:
+            error = f"{type(e).__name__}: {e}"
+    data, rows, error = comm.bcast((data, rows, error), root=0)
+    if error is not None:
+        raise ValueError(f"cannot resume from {ck_path}: {error}")
     if data["ranks"] != comm.size:
         raise ValueError(f"{ck_path} was written with {data['ranks']} rank(s); resume with as "
                          f"many (now {comm.size})")
@@ -1543,16 +1558,12 @@ def _dc_restore(problem, ck_path, out, branches, table, names, lams) -> int:
     if lams[: len(done)] != done:
         raise ValueError(f"{ck_path}: the strengths up to step {data['step']} ({done}) differ "
                          f"from the run's ({lams[:len(done)]})")
-    rows = None
+    header, rows = rows[0], rows[1:1 + data["rows"]]
     if comm.rank == 0:
-        with open(table.path, newline="") as f:
-            rows = list(csv.reader(f))
-        header, rows = rows[0], rows[1:1 + data["rows"]]
         with open(table.path, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(header)
             w.writerows(rows)
-    rows = comm.bcast(rows, root=0)
     table.header, table.rows = data["header"], data["rows"]
     names[:] = table.header[len(_DC_COLUMNS):]
     for info in data["branches"]:

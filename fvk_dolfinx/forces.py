@@ -46,7 +46,7 @@ import numpy as np
 import ufl
 from dolfinx import fem
 
-from fvk_dolfinx import energy
+from fvk_dolfinx import compat, energy
 from fvk_dolfinx.defects import EdgeDislocation, ReferenceShape, WedgeDisclination
 
 __all__ = [
@@ -188,10 +188,8 @@ def _boundary_segments(msh) -> np.ndarray:
     tdim = msh.topology.dim
     msh.topology.create_connectivity(tdim - 1, tdim)
     facets = dolfinx.mesh.exterior_facet_indices(msh.topology)
-    segs = np.zeros((0, 2, 2))
-    if len(facets):  # a rank may hold no boundary (entities_to_geometry divides by zero then)
-        nodes = dolfinx.mesh.entities_to_geometry(msh, tdim - 1, facets)[:, :2]  # end vertices
-        segs = msh.geometry.x[nodes][:, :, :2].reshape(-1, 2, 2)
+    nodes = compat.entities_to_geometry(msh, tdim - 1, facets)[:, :2]  # end vertices
+    segs = msh.geometry.x[nodes][:, :, :2].reshape(-1, 2, 2)  # (0, 2, 2) on a rank without any
     return np.concatenate(msh.comm.allgather(segs))
 
 
@@ -343,16 +341,17 @@ class RelaxationPath:
     state: Any
 
     def write_csv(self, comm: MPI.Comm, path) -> pathlib.Path:
-        """The path as a CSV table (rank 0 writes; collective)."""
-        path = pathlib.Path(path)
-        if comm.rank == 0:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with open(path, "w", newline="") as f:
+        """The path as a CSV table (rank 0 writes, atomically; collective: a failure is raised
+        on every rank)."""
+        from fvk_dolfinx.io import atomic_write
+
+        def write(tmp):
+            with open(tmp, "w", newline="") as f:
                 writer = csv.DictWriter(f, fieldnames=list(self.rows[0]))
                 writer.writeheader()
                 writer.writerows(self.rows)
-        comm.barrier()
-        return path
+
+        return atomic_write(comm, path, write, collective=False)
 
     def positions(self, i: int) -> np.ndarray:
         """The path (n, 2) of moving defect i."""

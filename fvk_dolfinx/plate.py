@@ -209,6 +209,7 @@ class FvKPlate:
         self.options_prefix = options_prefix
         self.petsc_options = DEFAULT_LINEAR_SOLVER | dict(petsc_options or {})
         self.edge_kinds = self._check_edges(edges or {})
+        self.pins = tuple(pins)  # kept: a plate of another degree is built alike (adaptivity)
 
         msh = self.mesh
         element = basix.ufl.element("Lagrange", msh.basix_cell(), self.degree)
@@ -620,9 +621,7 @@ class FvKPlate:
     def _segments_of(self, facets: np.ndarray) -> np.ndarray:
         """The (local) facets as segments, shape (n, 2, 2)."""
         fdim = self.mesh.topology.dim - 1
-        if len(facets) == 0:
-            return np.zeros((0, 2, 2))
-        nodes = dolfinx.mesh.entities_to_geometry(self.mesh, fdim, facets)[:, :2]  # vertices
+        nodes = compat.entities_to_geometry(self.mesh, fdim, facets)[:, :2]  # vertices
         return self.mesh.geometry.x[nodes][:, :, :2].reshape(-1, 2, 2)
 
     def _box(self) -> tuple[np.ndarray, float]:
@@ -924,7 +923,7 @@ class FvKPlate:
             msh, tdim = self.mesh, self.mesh.topology.dim
             n_vertices = msh.topology.index_map(0).size_local
             msh.topology.create_connectivity(0, tdim)
-            nodes = dolfinx.mesh.entities_to_geometry(
+            nodes = compat.entities_to_geometry(
                 msh, 0, np.arange(n_vertices, dtype=np.int32)).ravel()
             grid = 1e-9 * self._box()[1]
             key = np.round(msh.geometry.x[nodes, :2] / grid).astype(np.int64)
@@ -946,12 +945,15 @@ class FvKPlate:
 
     def write_state(self, x: PETSc.Vec, lam: float, path: str) -> None:
         """Write (x, lam) atomically, keyed by dof coordinates (collective): the file can be
-        read with any number of ranks (:meth:`read_state`). numpy ``.npz`` content."""
+        read with any number of ranks (:meth:`read_state`). numpy ``.npz`` content. Rank 0
+        writes (:func:`fvk_dolfinx.io.atomic_write`: a failure is raised on every rank)."""
+        from fvk_dolfinx.io import atomic_write
+
         index, field, xy = self._owned_dof_keys()
         layout = json.dumps(self.checkpoint_layout())  # collective: not under the rank test
         parts = self.comm.gather((field, xy, x.array_r[index].copy()), root=0)
-        if self.comm.rank == 0:
-            tmp = str(path) + ".tmp"
+
+        def write(tmp):
             with open(tmp, "wb") as f:
                 np.savez(f, field=np.concatenate([p[0] for p in parts]),
                          xy=np.concatenate([p[1] for p in parts]),
@@ -959,8 +961,8 @@ class FvKPlate:
                          layout=layout)
                 f.flush()
                 os.fsync(f.fileno())
-            os.replace(tmp, path)
-        self.comm.barrier()
+
+        atomic_write(self.comm, path, write, collective=False)
 
     def read_state(self, path: str) -> tuple[PETSc.Vec, float]:
         """Read a :meth:`write_state` file into a new state vector (any number of ranks).

@@ -174,6 +174,43 @@ class FvKState:
         return self.plate.comm.allreduce(float(np.max(np.abs(w.x.array[:n]), initial=0.0)),
                                          op=MPI.MAX)
 
+    def peak_deflection(self) -> tuple[float, np.ndarray]:
+        """The largest |w| of the finite-element deflection over the whole plate, not only at
+        its nodes, and where it is (collective; the same on every rank).
+
+        From the node of largest |w|, six rounds of 11 x 11 point grids centred on the best
+        point so far, each 5 x narrower (the first four cells wide): an interior peak falls
+        between nodes, and the largest nodal value misses it by about ``|w''| d^2 / 2`` at a
+        distance d (``max_abs_deflection``, the nodal maximum, stays as it was).
+        """
+        w = self.deflection
+        V = w.function_space
+        n = V.dofmap.index_map.size_local
+        if n:
+            i = int(np.argmax(np.abs(w.x.array[:n])))
+            x = V.tabulate_dof_coordinates()[i]
+            mine = (float(abs(w.x.array[i])), float(x[0]), float(x[1]),
+                    1.0 if w.x.array[i] >= 0 else -1.0)
+        else:
+            mine = (-1.0, 0.0, 0.0, 1.0)
+        # the largest |w|; ties (mirror images) broken by the coordinates, whatever the partition
+        best = max(self.plate.comm.allgather(mine), key=lambda c: (round(c[0], 12), c[1], c[2]))
+        value, point, sign = best[0], np.array(best[1:3]), best[3]
+        msh = self.plate.mesh
+        half = 2.0 * float(evaluate(self.plate.cell_size, [point])[0])
+        offsets = np.linspace(-1.0, 1.0, 11)
+        grid = np.stack(np.meshgrid(offsets, offsets), axis=-1).reshape(-1, 2)
+        for _ in range(6):
+            pts = np.zeros((len(grid), 3))
+            pts[:, :2] = point + half * grid
+            inside = _owned_cells(msh, pts)[1] > 0
+            values = sign * evaluate(w, pts[inside])
+            k = int(np.argmax(values))
+            if values[k] > value:
+                value, point = float(values[k]), pts[inside][k, :2]
+            half /= 5.0
+        return value, point
+
     def slope_jump(self, curve: str) -> float:
         """Mean slope jump across a named curve, ``-[[d_n w]]`` (> 0 for a valley)."""
         measure = self.plate._curve_measure(curve)

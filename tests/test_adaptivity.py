@@ -1,8 +1,10 @@
 """Meshes graded to the defects (issue 15): refinement keeps the Geometry, Dörfler marking, the
-residual indicator's loop (rates in unknowns), buckled states carried over, the [refinement]
-table of case files, and 2 ranks = serial."""
+residual indicator's loop (rates in unknowns), the goal-oriented indicator for max|w| (its dual
+problem, its rate), buckled states carried over, the [refinement] table of case files, and
+2 ranks = serial."""
 
 import math
+import pathlib
 
 from mpi4py import MPI
 
@@ -23,12 +25,14 @@ from fvk_dolfinx.adaptivity import (
     adapt,
     circle_projection,
     dorfler_mark,
+    dual_solution,
     indicator,
     refine_geometry,
     total,
 )
 from fvk_dolfinx.cases import CaseError, load_case, run_case
 from fvk_dolfinx.geometry import Circle, Segment, disc, rectangle
+from fvk_dolfinx.state import FvKState
 
 
 def say(comm, *args):
@@ -150,6 +154,102 @@ def test_buckled_state_carried_to_refined_meshes(comm):
     assert steps[-1].state.stability == 0
 
 
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_peak_deflection_between_nodes(comm, sign):
+    """A quadratic w (exact in P2) whose peak lies between the nodes: peak_deflection finds
+    its value to 1e-8 and its place to 1e-4, where the nodal maximum misses the value by more
+    than 1e-4 (so the search is what finds it); either sign of w."""
+    plate = edge1_plate(edge1_geometry(comm, 0.3), 2)
+    x0 = (1.137, 0.711)
+    plate.u.sub(0).interpolate(
+        lambda x: sign * (10.0 - (x[0] - x0[0]) ** 2 - 2.0 * (x[1] - x0[1]) ** 2))
+    state = FvKState(plate, plate.u.copy(), 1.0)
+    value, point = state.peak_deflection()
+    nodal = state.max_abs_deflection()
+    say(comm, f"\n[peak] {value:.12f} at {point}, nodal {nodal:.6f}")
+    assert value == pytest.approx(10.0, abs=1e-8)
+    assert np.linalg.norm(point - x0) < 1e-4
+    assert 10.0 - nodal > 1e-4
+    plate.destroy()
+
+
+def test_dual_solution_is_the_adjoint(comm):
+    """The dual states of w at two points a, b of edge1's buckled state (h 0.3, P2): Maxwell-
+    Betti reciprocity z_a.w(b) = z_b.w(a) to 1e-9 relative (the Jacobian is symmetric and the
+    point loads act where they were put), and z_a.w(a) > 0 (a stable state's w-Schur
+    complement is positive definite)."""
+    plate = edge1_plate(edge1_geometry(comm, 0.3), 2)
+    state = edge1_solve(plate)
+    a, b = np.array([0.73, 0.41]), np.array([1.52, 1.37])
+    za, zb = (dual_solution(plate, state, p).sub(0).collapse() for p in (a, b))
+    zab = FvKState(plate, state.u, state.lam).evaluate(za, [b])[0]
+    zba = FvKState(plate, state.u, state.lam).evaluate(zb, [a])[0]
+    zaa = FvKState(plate, state.u, state.lam).evaluate(za, [a])[0]
+    say(comm, f"\n[dual] z_a(b) {zab:.12e} z_b(a) {zba:.12e} z_a(a) {zaa:.6e}")
+    assert zab == pytest.approx(zba, rel=1e-9)
+    assert zaa > 0.0 and abs(zab) > 1e-6 * zaa
+    plate.destroy()
+
+
+@pytest.fixture(scope="module")
+def edge1_peak():
+    """max|w| of edge1 from goal-adaptive P3, 5 refinements from h 0.1 (26300 unknowns;
+    measured 1.1e-6 from the benchmark's reference at 2e5 unknowns)."""
+    steps = adapt(edge1_geometry(MPI.COMM_WORLD, 0.1), lambda g: edge1_plate(g, 3), steps=6,
+                  solve=edge1_solve, kind="max_deflection")
+    return steps[-1].state.peak_deflection()[0]
+
+
+def test_goal_estimate_predicts_the_error_of_max_deflection(comm, edge1_peak):
+    """The dual-weighted residual of max|w| on edge1's buckled state is the error itself, sign
+    included: within 10 % of (reference - max|w|_h) for P2 at h 0.1 and P3 at h 0.2 (measured
+    effectivities 1.03 and 1.08; errors 9.2e-4 and -3.1e-4, 300-800 x the reference's own)."""
+    reference = edge1_peak
+    for degree, h in ((2, 0.1), (3, 0.2)):
+        plate = edge1_plate(edge1_geometry(comm, h), degree)
+        state = edge1_solve(plate)
+        eta = indicator(plate, state, "max_deflection")
+        error = reference - state.peak_deflection()[0]
+        say(comm, f"\n[goal estimate P{degree} h {h}] error {error:.4e} estimate "
+            f"{eta.estimate:.4e} bound {total(eta):.4e}")
+        assert eta.estimate == pytest.approx(error, rel=0.1)
+        assert total(eta) >= abs(eta.estimate)
+        plate.destroy()
+
+
+def test_goal_adaptive_rate_on_edge1(comm, edge1_peak):
+    """Goal-oriented P3 adaptivity for max|w| on edge1 (from h 0.2): the bound sum_K |eta_K|
+    falls like N^-2 (P3's optimal order for a point value, h^2 x h^2: slope over the last
+    three meshes below -1.5; the benchmark measures -1.9 to 1e5 unknowns), and the error of
+    max|w| falls below a tenth of the first mesh's."""
+    reference = edge1_peak
+    steps = adapt(edge1_geometry(comm, 0.2), lambda g: edge1_plate(g, 3), steps=6,
+                  solve=edge1_solve, kind="max_deflection")
+    rows = [(s.dofs, s.eta, abs(s.state.peak_deflection()[0] - reference)) for s in steps]
+    slope = np.polyfit(np.log([r[0] for r in rows[-3:]]), np.log([r[1] for r in rows[-3:]]),
+                       1)[0]
+    say(comm, "\n[goal edge1] " + "; ".join(f"N {n} bound {e:.2e} err {d:.2e}"
+                                             for n, e, d in rows) + f"; slope {slope:.2f}")
+    assert slope < -1.5
+    assert rows[-1][2] < 0.1 * rows[0][2]
+
+
+def test_goal_indicator_two_ranks_equal_serial(comm):
+    """The goal-oriented indicator of edge1's buckled state (h 0.3, P2) on COMM_WORLD and
+    COMM_SELF: the same estimate to 1e-8 and the same number of marked cells."""
+    out = []
+    for c in (comm, MPI.COMM_SELF):
+        plate = edge1_plate(edge1_geometry(c, 0.3), 2)
+        state = edge1_solve(plate)
+        eta = indicator(plate, state, "max_deflection")
+        marked = c.allreduce(len(dorfler_mark(eta, 0.5)), op=MPI.SUM)
+        out.append((total(eta), marked))
+        plate.destroy()
+    say(comm, f"\n[goal ranks] {out}")
+    assert out[0][0] == pytest.approx(out[1][0], rel=1e-8)
+    assert out[0][1] == out[1][1]
+
+
 CASE = """
 [case]
 name = "dipole_adaptive"
@@ -197,6 +297,22 @@ def test_case_refinement_table(comm, mpi_tmp_path):
     say(comm, f"\n[case refinement] {rows}")
     assert len(rows) == 3 and rows[0]["dofs"] < rows[1]["dofs"] < rows[2]["dofs"]
     assert rows[2]["eta"] < rows[0]["eta"]
+
+
+@pytest.mark.serial
+def test_shipped_goal_adaptive_case(tmp_path, edge1_peak):
+    """cases/edge1_adaptive.toml (P3 from h 0.2, six meshes graded for max|w|): the peak of w
+    within 1e-4 relative of the reference (measured 4.8e-5 at 9938 unknowns in the loop of
+    test_goal_adaptive_rate_on_edge1), the goal's bound decreasing on every mesh, stable."""
+    case = load_case(pathlib.Path(__file__).parents[1] / "cases" / "edge1_adaptive.toml")
+    summary = run_case(case, MPI.COMM_SELF, output=tmp_path / "out", quiet=True, fields=False,
+                       pictures=False)
+    rows = summary["search"]["refinement"]
+    peak = summary["peak_abs_w"]
+    print(f"\n[edge1_adaptive] {[(r['dofs'], r['eta']) for r in rows]}, peak {peak:.9f}")
+    assert len(rows) == 6 and all(b["eta"] < a["eta"] for a, b in zip(rows, rows[1:]))
+    assert abs(peak - edge1_peak) < 1e-4 * edge1_peak
+    assert summary["stability"] == 0
 
 
 @pytest.mark.serial

@@ -89,3 +89,68 @@ def test_interpolation_points_are_an_array(mixed):
     V = fem.functionspace(mixed.mesh, ("DG", 1))
     points = compat.interpolation_points(V)
     assert points.shape == (3, 2)  # the three nodes of DG1 on the reference triangle
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_entities_to_geometry_of_no_entities_is_empty(order):
+    """No entities -> a (0, nodes per entity) int32 array (DOLFINx 0.9 traps, SIGFPE, instead),
+    with as many columns as the nodes of one entity: vertex 1, facet order + 1, cell."""
+    from fvk_dolfinx.geometry import disc
+
+    msh = disc(MPI.COMM_WORLD, radius=1.0, h=0.5, order=order).mesh
+    tdim = msh.topology.dim
+    for dim in range(tdim + 1):
+        msh.topology.create_entities(dim)
+        msh.topology.create_connectivity(dim, tdim)
+        none = compat.entities_to_geometry(msh, dim, np.zeros(0, dtype=np.int32))
+        assert none.dtype == np.int32
+        one = compat.entities_to_geometry(msh, dim, np.zeros(1, dtype=np.int32))
+        assert none.shape == (0, one.shape[1])
+    assert compat.entities_to_geometry(msh, tdim - 1, []).shape == (0, order + 1)
+
+
+def test_entities_to_geometry_with_boundary_on_some_ranks_only():
+    """As on a rank holding no boundary facet (under mpirun): rank 0 asks for its boundary
+    facets, the others for none; every rank returns, and the gathered nodes are rank 0's."""
+    comm = MPI.COMM_WORLD
+    msh = mesh.create_unit_square(comm, 4, 4, ghost_mode=mesh.GhostMode.shared_facet)
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    mine = facets if comm.rank == 0 else facets[:0]
+    nodes = compat.entities_to_geometry(msh, 1, mine)
+    assert nodes.shape == (len(mine), 2)
+    ends = msh.geometry.x[nodes][:, :, :2]  # the facets' end points, (n, 2, 2)
+    gathered = np.concatenate(comm.allgather(ends))
+    assert len(gathered) == comm.allreduce(len(mine), op=MPI.SUM) == comm.bcast(len(facets))
+    on_edge = np.isclose(gathered, 0.0) | np.isclose(gathered, 1.0)
+    assert on_edge.any(axis=2).all()  # each end point on a side of the unit square
+
+
+@pytest.mark.skipif(compat.DOLFINX_VERSION >= (0, 10),
+                    reason="the trap is a DOLFINx 0.9 defect; the partitioner callback is 0.9's")
+def test_a_rank_without_boundary_facets():
+    """Under mpirun -n 2 the last rank takes the cells of the middle of the square alone, so it
+    holds no boundary facet: the package's boundary queries (the site checks of cases, the
+    segments of forces) run there, and agree with the serial answers."""
+    import types
+
+    from fvk_dolfinx import cases, forces
+
+    n = 6
+
+    def partitioner(_comm, nparts, _cell_types, cells):  # DOLFINx 0.9's callback
+        c = np.asarray(cells[0]).reshape(-1, 3)  # vertex v of create_unit_square: (v % 7, v // 7)
+        mid = np.column_stack([(c % (n + 1)).mean(axis=1), (c // (n + 1)).mean(axis=1)]) / n
+        inner = np.all(np.abs(mid - 0.5) < 0.25, axis=1)
+        return dolfinx.graph.adjacencylist(np.where(inner, nparts - 1, 0).astype(np.int32))
+
+    comm = MPI.COMM_WORLD
+    msh = mesh.create_unit_square(comm, n, n, partitioner=partitioner)
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    if comm.size > 1:
+        assert (len(facets) == 0) == (comm.rank == comm.size - 1)
+    assert comm.allreduce(len(facets), op=MPI.SUM) == 4 * n
+    assert forces._boundary_segments(msh).shape == (4 * n, 2, 2)
+    geo = types.SimpleNamespace(mesh=msh)
+    assert cases._mesh_boundary_distance(geo, (0.5, 0.4)) == pytest.approx(0.4)

@@ -220,6 +220,17 @@ def test_deflated_continuation_finds_the_isola_and_resumes(mpi_tmp_path):
         assert res.png_path.exists()
 
 
+def test_deflated_continuation_resume_without_checkpoint_fails_on_every_rank(mpi_tmp_path):
+    """Nothing to resume from: a ValueError naming the checkpoint on every rank (it is read on
+    rank 0; under mpirun the other ranks used to wait for it forever)."""
+    p = IsolaProblem(comm)
+    guess = p.create_state()
+    guess.set(0.0)
+    with pytest.raises(ValueError, match=r"cannot resume from .*isola_checkpoint\.json"):
+        eq.deflated_continuation(p, [0.1, 0.3], mpi_tmp_path, "isola", initial=[guess],
+                                 norm=p.norm(), resume=True)
+
+
 # ------------------------------------------------------------------------------------------------
 # edge1: the stable state at every mesh size and Poisson ratio (issue 10 item 2)
 # ------------------------------------------------------------------------------------------------
