@@ -150,7 +150,7 @@ def entities_to_geometry(msh, dim: int, entities, permute: bool = False) -> np.n
     """
     entities = np.asarray(entities, dtype=np.int32)
     if len(entities) == 0:
-        nodes = msh.geometry.cmap.create_dof_layout().num_entity_closure_dofs(dim)
+        nodes = len(msh.geometry.cmap.create_dof_layout().entity_closure_dofs(dim, 0))
         return np.zeros((0, nodes), dtype=np.int32)
     return dolfinx.mesh.entities_to_geometry(msh, dim, entities, permute)
 
