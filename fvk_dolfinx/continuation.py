@@ -57,6 +57,8 @@ from petsc4py import PETSc
 
 import numpy as np
 
+from fvk_dolfinx.io import on_root
+
 __all__ = [
     "Continuation",
     "ContinuationError",
@@ -216,12 +218,14 @@ def write_vec_state(u: PETSc.Vec, lam: float, path: str | os.PathLike) -> None:
     viewer.destroy()
     lam_vec.destroy()
     comm.barrier()
-    if comm.rank == 0:
+
+    def rename():
         os.replace(tmp, path)
         for info in (tmp + ".info", path + ".info"):
             if os.path.exists(info):
                 os.remove(info)
-    comm.barrier()
+
+    on_root(comm, rename)  # an OS error is raised on every rank, none left waiting
 
 
 def read_vec_state(u: PETSc.Vec, path: str | os.PathLike) -> float:

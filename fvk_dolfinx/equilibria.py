@@ -34,6 +34,7 @@ import ufl
 from dolfinx import fem
 
 from fvk_dolfinx.buckling import _bounding_box, fix_mode_sign
+from fvk_dolfinx.io import on_root
 
 __all__ = [
     "STRATEGIES",
@@ -1462,21 +1463,21 @@ def _merge(problem, norm, branches, lam, log, tol: float = 1e-6):
 
 
 class _DCTable:
-    """The CSV of a deflated continuation (rank 0 writes, appends and flushes)."""
+    """The CSV of a deflated continuation (rank 0 writes, appends and flushes; an error there
+    is raised on every rank)."""
 
     def __init__(self, comm, path: pathlib.Path):
         self.comm, self.path, self.rows = comm, path, 0
         self.header: list[str] | None = None
 
     def start(self):
-        if self.comm.rank == 0 and self.path.exists():
-            self.path.unlink()
+        on_root(self.comm, lambda: self.path.unlink(missing_ok=True))
         self.rows, self.header = 0, None
 
     def row(self, step, branch, p, names, kind=None):
         import csv
 
-        if self.comm.rank == 0:
+        def append():
             new = self.header is None
             if new:
                 self.header = list(_DC_COLUMNS) + list(names)
@@ -1487,24 +1488,18 @@ class _DCTable:
                 w.writerow([step, repr(float(p.lam)), branch, kind or p.kind,
                             "" if p.stability is None else p.stability, p.newton_its]
                            + [repr(float(p.functionals[n])) for n in names])
+
+        on_root(self.comm, append)
         self.rows += 1
 
 
 def _diagram(comm, branches, png_path, axis, title) -> None:
-    """The bifurcation diagram, drawn on rank 0; its failure is raised on every rank (collective:
-    the other ranks wait for it, no deadlock)."""
+    """The bifurcation diagram, drawn on rank 0; its failure is raised on every rank."""
     from fvk_dolfinx.continuation import plot_diagram
 
-    error = None
-    if comm.rank == 0:
-        try:
-            plot_diagram([b.points for b in branches], png_path, axis,
-                         labels=[f"branch {b.id}" for b in branches], title=title)
-        except Exception as e:  # noqa: BLE001 - re-raised on every rank below
-            error = f"{type(e).__name__}: {e}"
-    error = comm.bcast(error, root=0)
-    if error is not None:
-        raise RuntimeError(f"drawing {png_path} failed on rank 0: {error}")
+    on_root(comm, lambda: plot_diagram([b.points for b in branches], png_path, axis,
+                                       labels=[f"branch {b.id}" for b in branches],
+                                       title=title))
 
 
 def _dc_commit(comm, problem, ck_path, out, name, k, lams, branches, table):

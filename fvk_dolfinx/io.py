@@ -47,6 +47,7 @@ __all__ = [
     "check_output_folder",
     "clear_earlier_run",
     "earlier_run_files",
+    "on_root",
     "derived_fields",
     "jsonable",
     "write_fields",
@@ -337,16 +338,34 @@ def check_output_folder(comm: MPI.Comm, path: str | os.PathLike, name: str, *,
     return path
 
 
+def on_root(comm: MPI.Comm, work: Callable[[], Any]) -> Any:
+    """``work()`` on rank 0, its result broadcast (collective); an error in it is raised on
+    every rank (as OSError or RuntimeError with its message), so that no rank is left waiting."""
+    result, error = None, None
+    if comm.rank == 0:
+        try:
+            result = work()
+        except Exception as exc:  # noqa: BLE001 - raised on every rank below
+            error = (isinstance(exc, OSError), f"{type(exc).__name__}: {exc}")
+    result, error = comm.bcast((result, error), root=0)
+    if error is not None:
+        raise (OSError if error[0] else RuntimeError)(error[1])
+    return result
+
+
 def clear_earlier_run(comm: MPI.Comm, path: str | os.PathLike, name: str) -> list[str]:
     """Remove the files of an earlier run called ``name`` from ``path`` (see
-    :func:`earlier_run_files`) and return their names (collective; rank 0 removes)."""
-    removed = []
-    if comm.rank == 0:
+    :func:`earlier_run_files`) and return their names (collective; rank 0 removes, an error
+    there is raised on every rank)."""
+
+    def remove():
+        removed = []
         for p in earlier_run_files(path, name):
             _remove(p)
             removed.append(p.name)
-    comm.barrier()
-    return comm.bcast(removed, root=0)
+        return removed
+
+    return on_root(comm, remove)
 
 
 def demo_parser(demo_file: str, h: float, description: str | None = None

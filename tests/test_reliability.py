@@ -393,3 +393,17 @@ def test_bratu_checkpoint_on_another_number_of_ranks_is_refused(mpi_tmp_path):
                                              r"1, now 2.*mpirun -n 1"):
             again.resume(max_steps=3)
     alone.Free()
+
+
+def test_root_errors_reach_every_rank(comm, mpi_tmp_path):
+    """io.on_root: rank 0's result is broadcast, and an error there (an OS error on a file, any
+    other exception) is raised on every rank instead of leaving the others waiting."""
+    from fvk_dolfinx.io import on_root
+
+    assert on_root(comm, lambda: comm.rank + 41) == 41
+    missing = mpi_tmp_path / "no_such_file"
+    with pytest.raises(OSError, match="no_such_file"):
+        on_root(comm, lambda: missing.unlink())
+    with pytest.raises(RuntimeError, match="ZeroDivisionError"):
+        on_root(comm, lambda: 1 / 0)
+    comm.barrier()  # every rank got here: nobody is left in a collective
