@@ -568,16 +568,7 @@ class Continuation:
 
     def _on_root(self, fn: Callable[[], Any]) -> Any:
         """fn() on rank 0, its value broadcast; an exception there is raised on every rank."""
-        value, error = None, None
-        if self.comm.rank == 0:
-            try:
-                value = fn()
-            except Exception as exc:  # re-raised on every rank below (no deadlock)
-                error = f"{type(exc).__name__}: {exc}"
-        value, error = self.comm.bcast((value, error), root=0)
-        if error is not None:
-            raise RuntimeError(f"on rank 0: {error}")
-        return value
+        return on_root(self.comm, fn)
 
     def _log(self, message: str, level: int = 1) -> None:
         if self.verbosity >= level and self.comm.rank == 0:

@@ -372,25 +372,11 @@ def locate_vertex(mesh: dolfinx.mesh.Mesh, x: npt.ArrayLike, tol: float = 1e-10)
 
 
 def _on_root(comm: MPI.Comm, fn: Callable[[], Any]) -> Any:
-    """Run ``fn`` on rank 0 and broadcast its result; its failure is raised on every rank.
+    """``fn`` on rank 0, its result broadcast, its failure raised on every rank (a ValueError,
+    bad input, stays one; a gmsh error becomes a RuntimeError)."""
+    from fvk_dolfinx.io import on_root
 
-    A ValueError (bad input) stays a ValueError; anything else (e.g. a gmsh error) becomes a
-    RuntimeError carrying the message.
-    """
-    payload = None
-    if comm.rank == 0:
-        try:
-            payload = ("ok", fn())
-        except ValueError as e:
-            payload = ("value", str(e))
-        except Exception as e:  # noqa: BLE001 - must reach the other ranks, not deadlock them
-            payload = ("runtime", f"{type(e).__name__}: {e}")
-    status, value = comm.bcast(payload, root=0)
-    if status == "value":
-        raise ValueError(value)
-    if status == "runtime":
-        raise RuntimeError(f"gmsh stage failed on rank 0: {value}")
-    return value
+    return on_root(comm, fn, "gmsh stage on rank 0")
 
 
 @contextmanager

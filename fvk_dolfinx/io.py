@@ -338,19 +338,23 @@ def check_output_folder(comm: MPI.Comm, path: str | os.PathLike, name: str, *,
     return path
 
 
-def on_root(comm: MPI.Comm, work: Callable[[], Any]) -> Any:
+def on_root(comm: MPI.Comm, work: Callable[[], Any], what: str = "rank 0") -> Any:
     """``work()`` on rank 0, its result broadcast (collective); an error in it is raised on
-    every rank (as OSError or RuntimeError with its message), so that no rank is left waiting."""
-    result, error = None, None
+    every rank, so that no rank is left waiting: a ValueError (bad input) or an OSError (a
+    file) as itself, anything else as a RuntimeError naming ``what`` and the error."""
+    payload = None
     if comm.rank == 0:
         try:
-            result = work()
+            payload = (None, work())
+        except (ValueError, OSError) as exc:
+            payload = (type(exc), str(exc))
         except Exception as exc:  # noqa: BLE001 - raised on every rank below
-            error = (isinstance(exc, OSError), f"{type(exc).__name__}: {exc}")
-    result, error = comm.bcast((result, error), root=0)
-    if error is not None:
-        raise (OSError if error[0] else RuntimeError)(error[1])
-    return result
+            payload = (RuntimeError, f"{what} failed: {type(exc).__name__}: {exc}")
+    kind, value = comm.bcast(payload, root=0)
+    if kind is not None:
+        raise (ValueError if issubclass(kind, ValueError) else
+               OSError if issubclass(kind, OSError) else RuntimeError)(value)
+    return value
 
 
 def clear_earlier_run(comm: MPI.Comm, path: str | os.PathLike, name: str) -> list[str]:
