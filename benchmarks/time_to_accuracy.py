@@ -12,8 +12,8 @@ Cases:
   Errors: max|w| (the peak of the finite-element w, ``FvKState.peak_deflection``: it lies
   between nodes, 0.29 below the dislocation) and the energy released by buckling
   (Pi_flat - Pi_buckled), relative to a reference computed in the same run: goal-oriented
-  adaptive P3 ("max_deflection") from h 0.1 to about 1.8e5 unknowns, whose last two meshes
-  give its uncertainty. The adaptive runs use the goal-oriented indicator (the energy-norm
+  adaptive P3 ("max_deflection") from h 0.1 up to 2e5 unknowns (164318 in the recorded run),
+  whose last two meshes give its uncertainty. The adaptive runs use the goal-oriented indicator (the energy-norm
   one marks only the dislocation core, whose log-divergent stress never stops dominating).
 
 Usage (from the checkout): ``./fvk-env python3 benchmarks/time_to_accuracy.py [--quick]

@@ -39,7 +39,7 @@ I_h is the interpolation onto the plate's own space, and the residual is localis
 test function, ``eta_K = |F(u_h)[(z - I_h z) chi_K]|``: the very residual Newton solves, with
 its CIP facet terms, coupling terms and point sources (the dislocation's gradient source
 included, which the energy indicator has to leave out). On edge1 its signed sum is within
-3-8 % of the true error of max|w| (tests/test_adaptivity.py), where the residual indicator,
+3-7 % of the true error of max|w| (tests/test_adaptivity.py), where the residual indicator,
 dominated by the dislocation core's non-converging energy, marks only the core.
 
 Refinement (:func:`refine_geometry`) gathers the mesh on rank 0, bisects the marked cells with
@@ -97,7 +97,7 @@ def _shear(M, n):
 
 def _stress_flux(g, f):
     """``cof(Hess g) grad f``, whose divergence is the bracket ``[f, g]``."""
-    return ufl.dot(energy.cofactor(ufl.grad(ufl.grad(g))), ufl.grad(f))
+    return ufl.dot(energy.airy_stress(g), ufl.grad(f))
 
 
 def _equation_terms(f, op, stiffness, residual, flux, h, n, v, dx, dS):
@@ -151,24 +151,26 @@ def _point_terms(plate, eta2: np.ndarray, h: np.ndarray) -> None:
                 eta2[cell] += h[cell] ** 2 / stiffness[field_index] * c**2
 
 
+def _per_cell(plate, form_of) -> np.ndarray:
+    """Values per owned cell of a form linear in a DG0 test function, ``form_of(v)``."""
+    v = ufl.TestFunction(fem.functionspace(plate.mesh, ("DG", 0)))
+    vec = fem.assemble_vector(fem.form(form_of(v)))
+    vec.scatter_reverse(dolfinx.la.InsertMode.add)
+    return vec.array[v.ufl_function_space().dofmap.list[
+        : plate.mesh.topology.index_map(2).size_local, 0]]
+
+
 def _residual_values(plate, fields, residuals, fluxes) -> np.ndarray:
     """eta_K^2 per owned cell, without point terms, of fields (w, Phi) whose strong
     residuals are ``residuals`` and coupling fluxes ``fluxes`` (w's and Phi's equations)."""
     (w, phi), (r_w, r_phi), (q_w, q_phi) = fields, residuals, fluxes
-    msh = plate.mesh
-    DG0 = fem.functionspace(msh, ("DG", 0))
-    v = ufl.TestFunction(DG0)
-    n, h = ufl.FacetNormal(msh), plate.cell_size
+    n, h = ufl.FacetNormal(plate.mesh), plate.cell_size
     dx, dS = plate._dx, plate._dS
-    form = (_equation_terms(w, plate.bending_moments, plate.D, r_w, q_w, h, n, v, dx, dS)
-            + _equation_terms(phi, plate.membrane_compliance, 1.0 / plate.E, r_phi, q_phi, h,
-                              n, v, dx, dS)
-            + _boundary_terms(plate, w, phi, q_w, h, n, v))
-    out = fem.Function(DG0)
-    vec = fem.assemble_vector(fem.form(form))
-    vec.scatter_reverse(dolfinx.la.InsertMode.add)
-    out.x.array[:] = vec.array
-    return _cell_values(out)
+    return _per_cell(plate, lambda v: (
+        _equation_terms(w, plate.bending_moments, plate.D, r_w, q_w, h, n, v, dx, dS)
+        + _equation_terms(phi, plate.membrane_compliance, 1.0 / plate.E, r_phi, q_phi, h, n, v,
+                          dx, dS)
+        + _boundary_terms(plate, w, phi, q_w, h, n, v)))
 
 
 def _primal_values(plate, state) -> np.ndarray:
@@ -260,15 +262,10 @@ def _goal_values(plate, state) -> tuple[np.ndarray, float]:
         z = dual_solution(rich, type(state)(rich, _into(state.u, rich), state.lam), point, sign)
         weight = fem.Function(rich.W)
         weight.x.array[:] = z.x.array - _into(_into(z, plate), rich).x.array
-        DG0 = fem.functionspace(plate.mesh, ("DG", 0))
-        v0, v = ufl.TestFunction(DG0), ufl.TestFunction(plate.W)
-        local = ufl.replace(ufl.derivative(plate.Pi, plate._at, v), {v: weight * v0})
+        v = ufl.TestFunction(plate.W)
+        residual = ufl.derivative(plate.Pi, plate._at, v)
         plate._set_state(state.u.x.petsc_vec, state.lam)
-        out = fem.Function(DG0)
-        vec = fem.assemble_vector(fem.form(local))
-        vec.scatter_reverse(dolfinx.la.InsertMode.add)
-        out.x.array[:] = vec.array
-        values = _cell_values(out)
+        values = _per_cell(plate, lambda v0: ufl.replace(residual, {v: weight * v0}))
         for source in plate._point_sources:
             index = source.V.component()[0]
             cells = _owned_cells_containing(plate.mesh, source.points)

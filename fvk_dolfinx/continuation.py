@@ -566,10 +566,6 @@ class Continuation:
         """The json naming the last accepted step's files."""
         return self.output_dir / f"{self.name}_checkpoint.json"
 
-    def _on_root(self, fn: Callable[[], Any]) -> Any:
-        """fn() on rank 0, its value broadcast; an exception there is raised on every rank."""
-        return on_root(self.comm, fn)
-
     def _log(self, message: str, level: int = 1) -> None:
         if self.verbosity >= level and self.comm.rank == 0:
             print(message, flush=True)
@@ -823,7 +819,7 @@ class Continuation:
                 csv.writer(f).writerow(list(_FIXED_COLUMNS) + self._names)
             os.replace(tmp, self.csv_path)
 
-        self._on_root(write)
+        on_root(self.comm, write)
 
     def _record(self, point: PathPoint, points: list[PathPoint]) -> None:
         """Append a point to the list and the CSV (rank 0, flushed)."""
@@ -838,7 +834,7 @@ class Continuation:
                 f.flush()
                 os.fsync(f.fileno())
 
-        self._on_root(append)
+        on_root(self.comm, append)
         self._log(self._progress(point))
 
     def _progress(self, p: PathPoint) -> str:
@@ -880,7 +876,7 @@ class Continuation:
                     if old[key] != files[key]:
                         (self.output_dir / old[key]).unlink(missing_ok=True)
 
-        self._on_root(commit)
+        on_root(self.comm, commit)
 
     def _read_json(self) -> dict:
         with open(self.checkpoint_path) as f:
@@ -988,10 +984,10 @@ class Continuation:
         (they are computed again). The stop criteria count from the path's start.
         """
         self._check_stops(lam_target, max_steps, max_special)
-        state = self._on_root(self._read_json)
+        state = on_root(self.comm, self._read_json)
         self._check_layout(state.get("layout"))
         self._names = state["functionals"]
-        points = self._on_root(lambda: self._trim_table(state["rows"]))
+        points = on_root(self.comm, lambda: self._trim_table(state["rows"]))
         u, lam = self.problem.read_state(str(self.output_dir / state["state"]))
         tu, tlam = self.problem.read_state(str(self.output_dir / state["tangent"]))
         self._log(f"resuming {self.name} at step {state['step']}, lam {lam:.8g}")
@@ -1024,11 +1020,8 @@ class Continuation:
                                   self.png_path, self.output_dir)  # fmt: skip
 
     def _draw(self, points) -> None:
-        self._on_root(
-            lambda: plot_diagram(
-                [points], self.png_path, self.settings.diagram_functional, title=self.name
-            )
-        )
+        on_root(self.comm, lambda: plot_diagram(
+            [points], self.png_path, self.settings.diagram_functional, title=self.name))
 
     def _loop(self, state, points, u, lam, tu, tlam, lam_target, max_steps, max_special):
         """Steps until a stop criterion; checkpoint after each."""

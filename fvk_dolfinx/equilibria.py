@@ -21,6 +21,7 @@ docs/EQUILIBRIA.md.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import pathlib
 from collections.abc import Callable, Sequence
@@ -1262,7 +1263,13 @@ def deflated_continuation(problem, lams: Sequence[float], output_dir, name: str 
         resume: Continue a run from its checkpoint.
         log: Progress lines.
     """
-    from fvk_dolfinx.continuation import Continuation, ContinuationError, PathPoint, Settings
+    from fvk_dolfinx.continuation import (
+        Continuation,
+        ContinuationError,
+        PathPoint,
+        Settings,
+        plot_diagram,
+    )
 
     lams = [float(v) for v in lams]
     if len(lams) < 2:
@@ -1407,8 +1414,10 @@ def deflated_continuation(problem, lams: Sequence[float], output_dir, name: str 
         for _, x in previous:
             x.destroy()
         _dc_commit(comm, problem, ck_path, out, name, k + 1, lams, branches, table)
-        _diagram(comm, branches, png_path,
-                 functional or ("signed_w_max" if "signed_w_max" in names else None), name)
+        axis = functional or ("signed_w_max" if "signed_w_max" in names else None)
+        on_root(comm, functools.partial(plot_diagram, [b.points for b in branches], png_path,
+                                        axis, labels=[f"branch {b.id}" for b in branches],
+                                        title=name))
     if saved is not None:
         problem.u.x.array[:] = saved[0]
         problem.lam = saved[1]
@@ -1493,15 +1502,6 @@ class _DCTable:
         self.rows += 1
 
 
-def _diagram(comm, branches, png_path, axis, title) -> None:
-    """The bifurcation diagram, drawn on rank 0; its failure is raised on every rank."""
-    from fvk_dolfinx.continuation import plot_diagram
-
-    on_root(comm, lambda: plot_diagram([b.points for b in branches], png_path, axis,
-                                       labels=[f"branch {b.id}" for b in branches],
-                                       title=title))
-
-
 def _dc_commit(comm, problem, ck_path, out, name, k, lams, branches, table):
     """Write each branch's last state and the checkpoint json (atomically, renamed last)."""
     import json
@@ -1535,17 +1535,14 @@ def _dc_restore(problem, ck_path, out, branches, table, names, lams) -> int:
     from fvk_dolfinx.continuation import PathPoint
 
     comm = problem.comm
-    data, rows, error = None, None, None
-    if comm.rank == 0:  # a missing or bad file must fail on every rank, not hang the others
-        try:
-            data = json.loads(ck_path.read_text())
-            with open(table.path, newline="") as f:
-                rows = list(csv.reader(f))
-        except (OSError, ValueError) as e:
-            error = f"{type(e).__name__}: {e}"
-    data, rows, error = comm.bcast((data, rows, error), root=0)
-    if error is not None:
-        raise ValueError(f"cannot resume from {ck_path}: {error}")
+    def read():
+        with open(table.path, newline="") as f:
+            return json.loads(ck_path.read_text()), list(csv.reader(f))
+
+    try:  # read on rank 0: a missing or bad file fails on every rank, none left waiting
+        data, rows = on_root(comm, read)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"cannot resume from {ck_path}: {e}") from None
     if data["ranks"] != comm.size:
         raise ValueError(f"{ck_path} was written with {data['ranks']} rank(s); resume with as "
                          f"many (now {comm.size})")
@@ -1554,11 +1551,14 @@ def _dc_restore(problem, ck_path, out, branches, table, names, lams) -> int:
         raise ValueError(f"{ck_path}: the strengths up to step {data['step']} ({done}) differ "
                          f"from the run's ({lams[:len(done)]})")
     header, rows = rows[0], rows[1:1 + data["rows"]]
-    if comm.rank == 0:
+
+    def trim():
         with open(table.path, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(header)
             w.writerows(rows)
+
+    on_root(comm, trim)
     table.header, table.rows = data["header"], data["rows"]
     names[:] = table.header[len(_DC_COLUMNS):]
     for info in data["branches"]:

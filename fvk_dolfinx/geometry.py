@@ -31,7 +31,7 @@ import itertools
 import math
 import os
 import textwrap
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
@@ -45,6 +45,7 @@ import numpy.typing as npt
 import ufl
 
 from fvk_dolfinx import compat
+from fvk_dolfinx.io import on_root
 
 __all__ = [
     "PAPER_CASES",
@@ -371,12 +372,9 @@ def locate_vertex(mesh: dolfinx.mesh.Mesh, x: npt.ArrayLike, tol: float = 1e-10)
 # --- collective error handling and gmsh sessions ----------------------------------------------
 
 
-def _on_root(comm: MPI.Comm, fn: Callable[[], Any]) -> Any:
-    """``fn`` on rank 0, its result broadcast, its failure raised on every rank (a ValueError,
-    bad input, stays one; a gmsh error becomes a RuntimeError)."""
-    from fvk_dolfinx.io import on_root
-
-    return on_root(comm, fn, "gmsh stage on rank 0")
+# gmsh runs on rank 0 (fvk_dolfinx.io.on_root); a ValueError (bad input) stays one, a gmsh
+# error is raised on every rank as a RuntimeError naming this stage
+_GMSH_STAGE = "gmsh stage on rank 0"
 
 
 @contextmanager
@@ -645,11 +643,11 @@ def from_gmsh(
     is_path = comm.bcast(isinstance(model_or_path, (str, os.PathLike)), root=0)
     if is_path:
         with _gmsh_model(comm, verbose) as model:
-            meta = _on_root(comm, lambda: _read_file(model, model_or_path, require))
+            meta = on_root(comm, lambda: _read_file(model, model_or_path, require), _GMSH_STAGE)
             mesh, cell_tags, facet_tags = compat.model_to_mesh(model, comm, 0, gdim)
     else:
         model = model_or_path if comm.rank == 0 else None
-        meta = _on_root(comm, lambda: _read_user_model(model, require))
+        meta = on_root(comm, lambda: _read_user_model(model, require), _GMSH_STAGE)
         mesh, cell_tags, facet_tags = compat.model_to_mesh(model, comm, 0, gdim)
     return _make_geometry(comm, mesh, cell_tags, facet_tags, meta)
 
@@ -936,9 +934,9 @@ def _build_model(model, domain, h, points, curves, regions, refine, order) -> di
 
 def _build(comm: MPI.Comm, domain, h, points, curves, regions, refine, order, verbose) -> Geometry:
     with _gmsh_model(comm, verbose) as model:
-        meta = _on_root(
-            comm, lambda: _build_model(model, domain, h, points, curves, regions, refine, order)
-        )
+        meta = on_root(
+            comm, lambda: _build_model(model, domain, h, points, curves, regions, refine, order),
+            _GMSH_STAGE)
         mesh, cell_tags, facet_tags = compat.model_to_mesh(model, comm, 0, gdim=2)
     return _make_geometry(comm, mesh, cell_tags, facet_tags, meta)
 

@@ -346,14 +346,15 @@ def on_root(comm: MPI.Comm, work: Callable[[], Any], what: str = "rank 0") -> An
     if comm.rank == 0:
         try:
             payload = (None, work())
-        except (ValueError, OSError) as exc:
-            payload = (type(exc), str(exc))
+        except ValueError as exc:
+            payload = (ValueError, str(exc))
+        except OSError as exc:
+            payload = (OSError, str(exc))
         except Exception as exc:  # noqa: BLE001 - raised on every rank below
             payload = (RuntimeError, f"{what} failed: {type(exc).__name__}: {exc}")
     kind, value = comm.bcast(payload, root=0)
     if kind is not None:
-        raise (ValueError if issubclass(kind, ValueError) else
-               OSError if issubclass(kind, OSError) else RuntimeError)(value)
+        raise kind(value)
     return value
 
 

@@ -203,7 +203,7 @@ def edge1_peak():
 def test_goal_estimate_predicts_the_error_of_max_deflection(comm, edge1_peak):
     """The dual-weighted residual of max|w| on edge1's buckled state is the error itself, sign
     included: within 10 % of (reference - max|w|_h) for P2 at h 0.1 and P3 at h 0.2 (measured
-    effectivities 1.03 and 1.08; errors 9.2e-4 and -3.1e-4, 300-800 x the reference's own)."""
+    effectivities 1.03 and 1.07; errors 9.2e-4 and -3.1e-4, 300-800 x the reference's own)."""
     reference = edge1_peak
     for degree, h in ((2, 0.1), (3, 0.2)):
         plate = edge1_plate(edge1_geometry(comm, h), degree)
@@ -220,8 +220,8 @@ def test_goal_estimate_predicts_the_error_of_max_deflection(comm, edge1_peak):
 def test_goal_adaptive_rate_on_edge1(comm, edge1_peak):
     """Goal-oriented P3 adaptivity for max|w| on edge1 (from h 0.2): the bound sum_K |eta_K|
     falls like N^-2 (P3's optimal order for a point value, h^2 x h^2: slope over the last
-    three meshes below -1.5; the benchmark measures -1.9 to 1e5 unknowns), and the error of
-    max|w| falls below a tenth of the first mesh's."""
+    three meshes below -1.5, measured -1.73; the benchmark's error of max|w| falls like N^-2.27
+    to 6.5e4 unknowns), and the error of max|w| falls below a tenth of the first mesh's."""
     reference = edge1_peak
     steps = adapt(edge1_geometry(comm, 0.2), lambda g: edge1_plate(g, 3), steps=6,
                   solve=edge1_solve, kind="max_deflection")
@@ -302,8 +302,8 @@ def test_case_refinement_table(comm, mpi_tmp_path):
 @pytest.mark.serial
 def test_shipped_goal_adaptive_case(tmp_path, edge1_peak):
     """cases/edge1_adaptive.toml (P3 from h 0.2, six meshes graded for max|w|): the peak of w
-    within 1e-4 relative of the reference (measured 4.8e-5 at 9938 unknowns in the loop of
-    test_goal_adaptive_rate_on_edge1), the goal's bound decreasing on every mesh, stable."""
+    within 1e-4 relative of the reference (measured 5.6e-5 at 9938 unknowns), the goal's bound
+    decreasing on every mesh, stable."""
     case = load_case(pathlib.Path(__file__).parents[1] / "cases" / "edge1_adaptive.toml")
     summary = run_case(case, MPI.COMM_SELF, output=tmp_path / "out", quiet=True, fields=False,
                        pictures=False)
