@@ -42,9 +42,10 @@ from mpi4py import MPI
 from fvk_dolfinx import cases
 from fvk_dolfinx.defects import DislocationLine
 from fvk_dolfinx.geometry import paper_plate
-from fvk_dolfinx.io import demo_parser, rank0_print, write_fields, write_json
+from fvk_dolfinx.io import demo_parser, write_fields, write_json
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
+from fvk_dolfinx.utils import rank0_print
 
 # %% [markdown]
 # ## Parameters (units l, f as in the paper)

@@ -47,9 +47,10 @@ from fvk_dolfinx.defects import (
     cored_dislocation_energy,
 )
 from fvk_dolfinx.geometry import disc, rectangle
-from fvk_dolfinx.io import demo_parser, rank0_print, write_json
+from fvk_dolfinx.io import demo_parser, write_json
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
+from fvk_dolfinx.utils import rank0_print
 
 # %% [markdown]
 # ## Parameters

@@ -36,9 +36,10 @@ from fvk_dolfinx.buckling import buckled_state
 from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination
 from fvk_dolfinx.forces import relax_defects
 from fvk_dolfinx.geometry import Segment, rectangle
-from fvk_dolfinx.io import demo_parser, rank0_print, write_json
+from fvk_dolfinx.io import demo_parser, write_json
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
+from fvk_dolfinx.utils import rank0_print
 
 # %% [markdown]
 # ## Parameters (units of the paper: lengths l, forces f)

@@ -33,7 +33,8 @@ from mpi4py import MPI
 
 from fvk_dolfinx import cases
 from fvk_dolfinx import equilibria as eq
-from fvk_dolfinx.io import demo_parser, rank0_print, write_json
+from fvk_dolfinx.io import demo_parser, write_json
+from fvk_dolfinx.utils import rank0_print
 
 h = 0.1  # mesh size [l] (the case file's)
 parser = demo_parser(__file__, h, __doc__)

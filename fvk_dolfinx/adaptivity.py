@@ -119,10 +119,10 @@ def _boundary_terms(plate, w, phi, flux, h, n, v):
     """The residuals of the boundary conditions that are imposed weakly (natural or Nitsche);
     ``flux``: the coupling's part of w's shear flux."""
     D, E = plate.D, plate.E
-    ds = plate._ds
+    ds = plate.measures.ds
     terms = 1.0 / (E * h) * ufl.dot(ufl.grad(phi), n) ** 2 * v * ds  # Nitsche d_n Phi = 0
     M = plate.bending_moments(w)
-    kinds = {k: plate._edge_tags((k,)) for k in ("free", "clamped", "simply_supported")}
+    kinds = {k: plate.edge_tags((k,)) for k in ("free", "clamped", "simply_supported")}
     if kinds["free"]:
         terms += (h / D * energy.normal_normal(M, n) ** 2
                   + h**3 / D * (_shear(M, n) + ufl.dot(flux, n)) ** 2) * v * ds(kinds["free"])
@@ -143,7 +143,7 @@ def _point_terms(plate, eta2: np.ndarray, h: np.ndarray) -> None:
     """Add h^2/s |c|^2 in the owned cells that hold a point value source (c: its value);
     eta2 and h are per cell."""
     stiffness = {0: plate.material.D, 1: 1.0 / plate.material.E}
-    for source in plate._point_sources:
+    for source in plate.point_sources:
         field_index = source.V.component()[0]
         cells = _owned_cells_containing(plate.mesh, source.points)
         for c, point_cells in zip(source.values, cells):
@@ -165,7 +165,7 @@ def _residual_values(plate, fields, residuals, fluxes) -> np.ndarray:
     residuals are ``residuals`` and coupling fluxes ``fluxes`` (w's and Phi's equations)."""
     (w, phi), (r_w, r_phi), (q_w, q_phi) = fields, residuals, fluxes
     n, h = ufl.FacetNormal(plate.mesh), plate.cell_size
-    dx, dS = plate._dx, plate._dS
+    dx, dS = plate.measures.dx, plate.measures.dS
     return _per_cell(plate, lambda v: (
         _equation_terms(w, plate.bending_moments, plate.D, r_w, q_w, h, n, v, dx, dS)
         + _equation_terms(phi, plate.membrane_compliance, 1.0 / plate.E, r_phi, q_phi, h, n, v,
@@ -209,7 +209,7 @@ def dual_solution(plate, state, point, sign: float = 1.0) -> fem.Function:
     z = fem.Function(plate.W, name="dual")
     # MUMPS's LDL^T of this indefinite matrix may pivot past its workspace estimate (INFOG(1)
     # -9, seen on 2 ranks with P4): give it twice the estimate's room unless told otherwise.
-    ksp = plate._ksp(J, "dual_", {"mat_mumps_icntl_14": 100} | dict(plate.petsc_options))
+    ksp = plate.create_ksp(J, "dual_", {"mat_mumps_icntl_14": 100} | dict(plate.petsc_options))
     ksp.solve(b, z.x.petsc_vec)
     z.x.scatter_forward()
     reason, info = ksp.getConvergedReason(), ""
@@ -263,10 +263,10 @@ def _goal_values(plate, state) -> tuple[np.ndarray, float]:
         weight = fem.Function(rich.W)
         weight.x.array[:] = z.x.array - _into(_into(z, plate), rich).x.array
         v = ufl.TestFunction(plate.W)
-        residual = ufl.derivative(plate.Pi, plate._at, v)
-        plate._set_state(state.u.x.petsc_vec, state.lam)
+        residual = ufl.derivative(plate.Pi, plate.evaluation_point, v)
+        plate.set_state(state.u.x.petsc_vec, state.lam)
         values = _per_cell(plate, lambda v0: ufl.replace(residual, {v: weight * v0}))
-        for source in plate._point_sources:
+        for source in plate.point_sources:
             index = source.V.component()[0]
             cells = _owned_cells_containing(plate.mesh, source.points)
             counts = _global_counts(plate.comm, cells)

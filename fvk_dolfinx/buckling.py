@@ -147,7 +147,7 @@ def _flat_unit(plate) -> PETSc.Vec:
                 "twist disclination, screw dislocation): the linear buckling problem would not "
                 "be exact; locate the loss of stability by continuation instead")
         J = _jacobian_at(plate, zero, 1.0)
-        ksp = plate._ksp(J, "flat_")
+        ksp = plate.create_ksp(J, "flat_")
         x = plate.create_state()
         F1.scale(-1.0)
         ksp.solve(F1, x)

@@ -1293,7 +1293,7 @@ def state_summary(state, probe_radius: float = 0.25) -> dict:
     out: dict[str, Any] = {
         "max_abs_w": base["max_abs_w"],
         "peak_abs_w": state.peak_deflection()[0],
-        "w_extreme": plate._signed_extreme(_owned_w(state)),
+        "w_extreme": plate.signed_extreme(_owned_w(state)),
         "bending": base["bending"], "stretching": base["stretching"], "pi": base["pi"],
         "energy_depends_on_mesh": base["energy_depends_on_mesh"],
         "stability": base["stability"], "newton_iterations": base["newton_iterations"],

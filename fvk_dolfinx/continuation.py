@@ -57,7 +57,7 @@ from petsc4py import PETSc
 
 import numpy as np
 
-from fvk_dolfinx.io import on_root
+from fvk_dolfinx.utils import on_root
 
 __all__ = [
     "Continuation",

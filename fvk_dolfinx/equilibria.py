@@ -35,7 +35,7 @@ import ufl
 from dolfinx import fem
 
 from fvk_dolfinx.buckling import _bounding_box, fix_mode_sign
-from fvk_dolfinx.io import on_root
+from fvk_dolfinx.utils import on_root
 
 __all__ = [
     "STRATEGIES",
@@ -124,7 +124,7 @@ def buckling_modes(plate, state, nev: int | None = None) -> list[tuple[float, fe
     if np.any(owned >= imap.size_local):
         raise RuntimeError("owned deflection dofs map to ghost dofs of the mixed space")
     iset = PETSc.IS().createGeneral(imap.local_to_global(owned).astype(PETSc.IntType), comm=comm)
-    ksp = plate._ksp(J, "mode_")  # the plate's MUMPS factorisation (LDL^T), solves only
+    ksp = plate.create_ksp(J, "mode_")  # the plate's MUMPS factorisation (LDL^T), solves only
     ctx = _SchurInverse(ksp, J, iset)
     n_global = iset.getSizes()[1]
     op = PETSc.Mat().createPython(((n0, n_global), (n0, n_global)), ctx, comm=comm)
@@ -860,13 +860,14 @@ class EquilibriaResult:
         return plotting.contact_sheet(panels, path, ncols=ncols, title=title, comm=comm)
 
 
-def _state_of(plate, x: PETSc.Vec, lam: float, iterations: int = 0, residual=float("nan")):
+def _state_of(plate, x: PETSc.Vec, lam: float, iterations: int = 0, residual=float("nan"),
+              stability=None):
     from fvk_dolfinx.state import FvKState
 
     u = fem.Function(plate.W, name="state")
     x.copy(u.x.petsc_vec)
     u.x.scatter_forward()
-    return FvKState(plate, u, lam, iterations, residual)
+    return FvKState(plate, u, lam, iterations, residual, stability)
 
 
 def _mirror_w(plate, state) -> fem.Function:
@@ -1028,8 +1029,7 @@ def equilibria(plate, *, starts: Sequence[str] = ("flat", "modes", "shapes"),
     zero = fem.Function(plate.W)
 
     def record(x, how, r):
-        s = _state_of(plate, x, lam, r.iterations, r.residual)
-        s._stability = r.stability
+        s = _state_of(plate, x, lam, r.iterations, r.residual, r.stability)
         e = _equilibrium(s, how, r.iterations, r.residual)
         out.found.append(e)
         deflation.add(x)
@@ -1041,8 +1041,7 @@ def equilibria(plate, *, starts: Sequence[str] = ("flat", "modes", "shapes"),
             plate.residual(mx, lam, _workspace(plate).F)
             res = _workspace(plate).F.norm()
             if res <= max(10 * r.residual, 1e-6 * scale):  # the mirror is a solution too
-                ms = _state_of(plate, mx, lam, 0, res)
-                ms._stability = e.stability
+                ms = _state_of(plate, mx, lam, 0, res, e.stability)
                 out.found.append(_equilibrium(ms, f"w -> -w of #{len(out.found) - 1}", 0, res))
                 deflation.add(mx)
         if e.stability == 0 and stop_at_stable:
@@ -1147,7 +1146,7 @@ def _equilibrium(state, how, iterations, residual) -> Equilibrium:
     _, dofs, n0 = _deflection_dofs(plate)
     return Equilibrium(state, how, state.stability, state.energies()["pi"],
                        state.max_abs_deflection(),
-                       plate._signed_extreme(state.u.x.array[dofs[:n0]]),
+                       plate.signed_extreme(state.u.x.array[dofs[:n0]]),
                        iterations=iterations, residual=residual)
 
 

@@ -45,7 +45,7 @@ import numpy.typing as npt
 import ufl
 
 from fvk_dolfinx import compat
-from fvk_dolfinx.io import on_root
+from fvk_dolfinx.utils import on_root
 
 __all__ = [
     "PAPER_CASES",
@@ -372,7 +372,7 @@ def locate_vertex(mesh: dolfinx.mesh.Mesh, x: npt.ArrayLike, tol: float = 1e-10)
 # --- collective error handling and gmsh sessions ----------------------------------------------
 
 
-# gmsh runs on rank 0 (fvk_dolfinx.io.on_root); a ValueError (bad input) stays one, a gmsh
+# gmsh runs on rank 0 (fvk_dolfinx.utils.on_root); a ValueError (bad input) stays one, a gmsh
 # error is raised on every rank as a RuntimeError naming this stage
 _GMSH_STAGE = "gmsh stage on rank 0"
 

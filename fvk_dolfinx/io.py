@@ -39,6 +39,7 @@ from dolfinx import fem
 from dolfinx.io import VTXWriter, XDMFFile
 
 from fvk_dolfinx import compat
+from fvk_dolfinx.utils import on_root
 
 __all__ = [
     "FORMATS",
@@ -47,7 +48,6 @@ __all__ = [
     "check_output_folder",
     "clear_earlier_run",
     "earlier_run_files",
-    "on_root",
     "derived_fields",
     "jsonable",
     "write_fields",
@@ -338,26 +338,6 @@ def check_output_folder(comm: MPI.Comm, path: str | os.PathLike, name: str, *,
     return path
 
 
-def on_root(comm: MPI.Comm, work: Callable[[], Any], what: str = "rank 0") -> Any:
-    """``work()`` on rank 0, its result broadcast (collective); an error in it is raised on
-    every rank, so that no rank is left waiting: a ValueError (bad input) or an OSError (a
-    file) as itself, anything else as a RuntimeError naming ``what`` and the error."""
-    payload = None
-    if comm.rank == 0:
-        try:
-            payload = (None, work())
-        except ValueError as exc:
-            payload = (ValueError, str(exc))
-        except OSError as exc:
-            payload = (OSError, str(exc))
-        except Exception as exc:  # noqa: BLE001 - raised on every rank below
-            payload = (RuntimeError, f"{what} failed: {type(exc).__name__}: {exc}")
-    kind, value = comm.bcast(payload, root=0)
-    if kind is not None:
-        raise kind(value)
-    return value
-
-
 def clear_earlier_run(comm: MPI.Comm, path: str | os.PathLike, name: str) -> list[str]:
     """Remove the files of an earlier run called ``name`` from ``path`` (see
     :func:`earlier_run_files`) and return their names (collective; rank 0 removes, an error
@@ -389,13 +369,3 @@ def demo_parser(demo_file: str, h: float, description: str | None = None
     parser.add_argument("--output", type=pathlib.Path, default=root / demo.stem,
                         help="output folder")
     return parser
-
-
-def rank0_print(comm: MPI.Comm) -> Callable[..., None]:
-    """A ``print`` that prints on rank 0 only (flushed)."""
-
-    def say(*args):
-        if comm.rank == 0:
-            print(*args, flush=True)
-
-    return say

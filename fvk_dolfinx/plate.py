@@ -16,7 +16,7 @@ import json
 import os
 import warnings
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -60,6 +60,14 @@ INERTIA_OPTIONS = DEFAULT_LINEAR_SOLVER
 def _gives_inertia(options: dict) -> bool:
     """Whether a KSP with these options factors by MUMPS LDL^T with a reliable inertia."""
     return all(str(options.get(k, "")) == str(v) for k, v in INERTIA_OPTIONS.items())
+
+
+class Measures(NamedTuple):
+    """The plate's integration measures over its mesh, with its cell and facet tags."""
+
+    dx: ufl.Measure
+    dS: ufl.Measure
+    ds: ufl.Measure
 
 
 class SolveWarning(UserWarning):
@@ -220,8 +228,8 @@ class FvKPlate:
         # evaluation point every operation loads its (x, lam) into, so that evaluating
         # anything (a residual, an energy, a state's stability) never changes ``u`` or ``lam``.
         self.u = fem.Function(self.W, name="state")
-        self._at = fem.Function(self.W, name="evaluation_point")
-        self.deflection, self.airy = ufl.split(self._at)
+        self.evaluation_point = fem.Function(self.W, name="evaluation_point")
+        self.deflection, self.airy = ufl.split(self.evaluation_point)
         self.x = ufl.SpatialCoordinate(msh)
         # Numbers enter the forms as Constants: one compiled form serves every value.
         self.E, self.D, self.nu = (self.constant(v) for v in (material.E, material.D, material.nu))
@@ -231,21 +239,21 @@ class FvKPlate:
         self.strength = ufl.variable(self._lam)
 
         qdeg = 2 * self.degree + 2
-        self._dx = ufl.Measure("dx", msh, subdomain_data=geometry.cell_tags)
+        dx_all = ufl.Measure("dx", msh, subdomain_data=geometry.cell_tags)
         self._dx_src = ufl.Measure("dx", msh, subdomain_data=geometry.cell_tags,
                                    metadata={"quadrature_degree": qdeg})
-        self._dS = ufl.Measure("dS", msh, subdomain_data=geometry.facet_tags)
-        self._ds = ufl.Measure("ds", msh, subdomain_data=geometry.facet_tags)
+        self.measures = Measures(dx_all, ufl.Measure("dS", msh, subdomain_data=geometry.facet_tags),
+                                 ufl.Measure("ds", msh, subdomain_data=geometry.facet_tags))
         self.cell_size = cell_size(msh)  # h of the penalties (CellDiameter fails on curved cells)
 
         self._newton = None  # fvk_dolfinx.newton.NewtonWorkspace, made at the first solve
         self._inertia_ksp = None  # only for linear solvers that give no inertia
         self._weights = None  # residual weights of Newton's stopping test (residual_weights)
         self._check_point_terms()
-        self.bcs, self._n_free_airy = self._boundary_conditions(pins)
+        self.bcs, self.n_free_airy = self._boundary_conditions(pins)
         self.psi = self._solve_psi()
         self._build_forms()
-        self._point_sources = self._build_point_sources()
+        self.point_sources = self._build_point_sources()
 
     # --- what defects ask of the plate -----------------------------------------------------
     @property
@@ -301,14 +309,14 @@ class FvKPlate:
                              f"{_names('regions', self.geometry.regions)}")
         return self._dx_src(self.geometry.regions[region])
 
-    def _curve_measure(self, curve: str):
+    def curve_measure(self, curve: str):
         if curve in self.geometry.edges:
             raise ValueError(f"curve {curve!r} is a boundary edge; fold lines must be interior "
                              "curves of the geometry")
         if curve not in self.geometry.curves:
             raise ValueError(f"unknown curve {curve!r}; the geometry's tagged curves are: "
                              f"{_names('curves', self.geometry.curves)}")
-        return self._dS(self.geometry.curves[curve])
+        return self.measures.dS(self.geometry.curves[curve])
 
     def bending_moments(self, w):
         return energy.bending_moments(w, self.D, self.nu)
@@ -319,7 +327,7 @@ class FvKPlate:
     def fold_energy(self, curve: str, kink):
         """Pi term of a prescribed ``[[d_n w]] = kink`` on the named curve."""
         return energy.fold_energy(self.deflection, self.bending_moments, self.D,
-                                  self._beta, kink, self._curve_measure(curve), self.cell_size)
+                                  self._beta, kink, self.curve_measure(curve), self.cell_size)
 
     # --- set-up -----------------------------------------------------------------------------
     def _check_edges(self, edges: dict[str, str]) -> dict[str, str]:
@@ -338,7 +346,7 @@ class FvKPlate:
         ft = self.geometry.facet_tags
         return ft.indices[np.isin(ft.values, tags)].astype(np.int32)
 
-    def _edge_tags(self, kinds: Sequence[str]) -> tuple[int, ...]:
+    def edge_tags(self, kinds: Sequence[str]) -> tuple[int, ...]:
         return tuple(self.geometry.edges[n] for n, k in self.edge_kinds.items() if k in kinds)
 
     def _boundary_segments(self) -> tuple[np.ndarray, np.ndarray]:
@@ -660,7 +668,7 @@ class FvKPlate:
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         set_bc(b, [bc])
         out = fem.Function(V, name="psi")
-        ksp = self._ksp(A, "psi_")
+        ksp = self.create_ksp(A, "psi_")
         ksp.solve(b, out.x.petsc_vec)
         out.x.scatter_forward()
         for obj in (ksp, A, b):
@@ -672,22 +680,22 @@ class FvKPlate:
         D, E, beta = self.D, self.E, self._beta
         shapes = [s for d in self.defects if (s := d.reference_shape(self)) is not None]
         w0 = lam * sum(shapes) if shapes else None
-        clamped = self._edge_tags(("clamped",))
-        ds_clamped = self._ds(clamped) if clamped else None
+        clamped = self.edge_tags(("clamped",))
+        ds_clamped = self.measures.ds(clamped) if clamped else None
 
         # Fold lines change the bending energy itself (the slope jump is prescribed plastic
         # curvature): count them in it, so that an exact fold reports zero bending energy.
         folds = [d.energy(self) for d in self.defects if isinstance(d, FoldLine)]
         others = [d.energy(self) for d in self.defects if not isinstance(d, FoldLine)]
+        dx, dS, ds = self.measures
         bending = energy.cip_energy(w - w0 if w0 is not None else w, self.bending_moments,
-                                    D, beta, self._dx, self._dS, ds_clamped,
+                                    D, beta, dx, dS, ds_clamped,
                                     h=self.cell_size) + sum(folds)
         stretching = energy.cip_energy(phi, self.membrane_compliance, 1.0 / E, beta,
-                                       self._dx, self._dS, self._ds, h=self.cell_size)
+                                       dx, dS, ds, h=self.cell_size)
 
         def coupling(f):
-            return energy.coupling_energy(f, phi, self._dx, self._dS, self._ds,
-                                          sign=COUPLING_FACET_SIGN)
+            return energy.coupling_energy(f, phi, dx, dS, ds, sign=COUPLING_FACET_SIGN)
 
         Pi = bending - stretching + coupling(w)
         for f in ([w0] if w0 is not None else []) + ([lam * self.psi] if self.psi else []):
@@ -696,12 +704,13 @@ class FvKPlate:
         self.Pi = Pi
 
         v, du = ufl.TestFunction(self.W), ufl.TrialFunction(self.W)
-        F = ufl.derivative(Pi, self._at, v)
-        J = ufl.derivative(F, self._at, du)
+        F = ufl.derivative(Pi, self.evaluation_point, v)
+        J = ufl.derivative(F, self.evaluation_point, du)
         dPi = _parameter_derivative(Pi, lam)
         self._F = fem.form(F)
         self._J = fem.form(J)
-        self._F_lam = fem.form(ufl.derivative(dPi, self._at, v)) if dPi is not None else None
+        self._F_lam = (fem.form(ufl.derivative(dPi, self.evaluation_point, v))
+                       if dPi is not None else None)
         self._energy_forms = {
             "bending": fem.form(bending),
             "stretching": fem.form(stretching),
@@ -722,7 +731,7 @@ class FvKPlate:
                 ))
         return sources
 
-    def _ksp(self, A: PETSc.Mat, suffix: str, options: dict | None = None) -> PETSc.KSP:
+    def create_ksp(self, A: PETSc.Mat, suffix: str, options: dict | None = None) -> PETSc.KSP:
         """A KSP on A under ``options_prefix + suffix`` with this plate's solver options."""
         prefix = self.options_prefix + suffix
         opts = PETSc.Options()
@@ -750,46 +759,47 @@ class FvKPlate:
     def create_residual(self) -> PETSc.Vec:
         return compat.create_vector(self._F.function_spaces[0])
 
-    def _set_state(self, x: PETSc.Vec | None, lam: float | None) -> None:
+    def set_state(self, x: PETSc.Vec | None, lam: float | None) -> None:
         """Load (x, lam) into the forms' evaluation point; None: the plate's current state.
 
         Never changes ``plate.u`` or ``plate.lam``.
         """
         x = self.u.x.petsc_vec if x is None else x
-        if x.handle != self._at.x.petsc_vec.handle:
-            x.copy(self._at.x.petsc_vec)
-        self._at.x.scatter_forward()
+        if x.handle != self.evaluation_point.x.petsc_vec.handle:
+            x.copy(self.evaluation_point.x.petsc_vec)
+        self.evaluation_point.x.scatter_forward()
         self._lam.value = self._lam_value if lam is None else lam
 
     def residual(self, x: PETSc.Vec, lam: float, F: PETSc.Vec) -> None:
         """F(x, lam) = dPi/du, with Dirichlet rows ``x - 0`` so that the system stays square."""
-        self._set_state(x, lam)
+        self.set_state(x, lam)
         with F.localForm() as f:
             f.set(0.0)
         assemble_vector(F, self._F)
         with F.localForm() as f:
-            for source in self._point_sources:
+            for source in self.point_sources:
                 source.add_to_local(f.array_w, scale=float(self._lam.value))
-        apply_lifting(F, [self._J], bcs=[self.bcs], x0=[self._at.x.petsc_vec], alpha=-1.0)
+        apply_lifting(F, [self._J], bcs=[self.bcs], x0=[self.evaluation_point.x.petsc_vec],
+                      alpha=-1.0)
         F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        set_bc(F, self.bcs, self._at.x.petsc_vec, -1.0)
+        set_bc(F, self.bcs, self.evaluation_point.x.petsc_vec, -1.0)
 
     def jacobian(self, x: PETSc.Vec, lam: float, J: PETSc.Mat) -> None:
         """The symmetric, indefinite Hessian of Pi, identity rows/columns on Dirichlet dofs."""
-        self._set_state(x, lam)
+        self.set_state(x, lam)
         J.zeroEntries()
         assemble_matrix(J, self._J, bcs=self.bcs)
         J.assemble()
 
     def dF_dlam(self, x: PETSc.Vec, lam: float, out: PETSc.Vec) -> None:
         """dF/dlam at (x, lam); zero on Dirichlet rows."""
-        self._set_state(x, lam)
+        self.set_state(x, lam)
         with out.localForm() as o:
             o.set(0.0)
         if self._F_lam is not None:
             assemble_vector(out, self._F_lam)
         with out.localForm() as o:
-            for source in self._point_sources:
+            for source in self.point_sources:
                 source.add_to_local(o.array_w, scale=1.0)
         out.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         set_bc(out, self.bcs, alpha=0.0)
@@ -827,10 +837,10 @@ class FvKPlate:
     def energies(self, x: PETSc.Vec | None = None, lam: float | None = None) -> dict:
         """Bending and stretching energies and Pi (global values) at (x, lam), by default at
         the plate's current state."""
-        self._set_state(x, lam)
+        self.set_state(x, lam)
         values = {k: _global_sum(self.comm, fem.assemble_scalar(f))
                   for k, f in self._energy_forms.items()}
-        points = sum(s.evaluate(self._at) for s in self._point_sources)
+        points = sum(s.evaluate(self.evaluation_point) for s in self.point_sources)
         return {"bending": values["bending"], "stretching": values["stretching"],
                 "pi": values["pi_fields"] + float(self._lam.value) * points}
 
@@ -840,14 +850,14 @@ class FvKPlate:
         for name, index in FIELDS.items():
             dofs = self.V[index][1]
             n_owned = self.V[index][0].dofmap.index_map.size_local
-            local = self._at.x.array[dofs[:n_owned]]
+            local = self.evaluation_point.x.array[dofs[:n_owned]]
             out[f"max_abs_{name}"] = self.comm.allreduce(
                 float(np.max(np.abs(local))) if len(local) else 0.0, op=MPI.MAX)
         w_dofs = self.V[0][1][: self.V[0][0].dofmap.index_map.size_local]
-        out["signed_w_max"] = self._signed_extreme(self._at.x.array[w_dofs])
+        out["signed_w_max"] = self.signed_extreme(self.evaluation_point.x.array[w_dofs])
         return out
 
-    def _signed_extreme(self, values: np.ndarray) -> float:
+    def signed_extreme(self, values: np.ndarray) -> float:
         """The value of largest magnitude, with its sign (tells the w and -w branches apart)."""
         local = values[np.argmax(np.abs(values))] if len(values) else 0.0
         pairs = self.comm.allgather(float(local))
@@ -870,10 +880,10 @@ class FvKPlate:
             ksp = ws.snes.getKSP()
         else:
             if getattr(self, "_inertia_ksp", None) is None:
-                self._inertia_ksp = self._ksp(ws.J, "inertia_", INERTIA_OPTIONS)
+                self._inertia_ksp = self.create_ksp(ws.J, "inertia_", INERTIA_OPTIONS)
             ksp = self._inertia_ksp
         negative = self.inertia_of(ksp, ws.J)[0]
-        return int(negative) - self._n_free_airy
+        return int(negative) - self.n_free_airy
 
     @staticmethod
     def inertia_of(ksp: PETSc.KSP, J: PETSc.Mat) -> tuple[int, int, int]:
@@ -884,7 +894,7 @@ class FvKPlate:
 
     def stability_from_inertia(self, negative: int, zero: int, positive: int) -> int:
         """The stability count from the inertia of this plate's J (for a solver that has it)."""
-        return int(negative) - self._n_free_airy
+        return int(negative) - self.n_free_airy
 
     def destroy(self) -> None:
         """Free the PETSc objects kept between solves (SNES, matrix, factors)."""

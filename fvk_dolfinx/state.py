@@ -106,6 +106,8 @@ class FvKState:
         u: the mixed-space Function (w, Phi), a copy owned by this state.
         lam: the strength parameter it was computed at.
         iterations, residual: Newton iterations and final residual norm.
+        stability: the stability count when the solver already knows it (else computed at
+            the first read).
         returned_to_start: True if it was solved from a perturbed start and Newton came back
             to the unperturbed start (the perturbation decayed; see ``FvKPlate.solve``).
 
@@ -114,11 +116,11 @@ class FvKState:
     """
 
     def __init__(self, plate, u: fem.Function, lam: float, iterations: int = 0,
-                 residual: float = float("nan")):
+                 residual: float = float("nan"), stability: int | None = None):
         self.plate, self.u, self.lam = plate, u, float(lam)
         self.iterations, self.residual = iterations, residual
         self.returned_to_start = False
-        self._stability: int | None = None
+        self._stability = stability  # computed at the first read when not known
 
     # --- fields ----------------------------------------------------------------------------
     @property
@@ -213,7 +215,7 @@ class FvKState:
 
     def slope_jump(self, curve: str) -> float:
         """Mean slope jump across a named curve, ``-[[d_n w]]`` (> 0 for a valley)."""
-        measure = self.plate._curve_measure(curve)
+        measure = self.plate.curve_measure(curve)
         n = ufl.FacetNormal(self.plate.mesh)
         w = ufl.split(self.u)[0]
         comm = self.plate.comm
@@ -295,7 +297,7 @@ class FvKState:
         f = ufl.split(self.u)[self._index(field)] if isinstance(field, str) else field
         if normal_derivative:
             f = ufl.dot(ufl.grad(f), ufl.FacetNormal(self.plate.mesh))
-        ds = self.plate._ds(self.plate.geometry.edges[edge])
+        ds = self.plate.measures.ds(self.plate.geometry.edges[edge])
         comm = self.plate.comm
         total = comm.allreduce(fem.assemble_scalar(fem.form(f * ds)), op=MPI.SUM)
         length = comm.allreduce(fem.assemble_scalar(fem.form(

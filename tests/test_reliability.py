@@ -398,7 +398,7 @@ def test_bratu_checkpoint_on_another_number_of_ranks_is_refused(mpi_tmp_path):
 def test_root_errors_reach_every_rank(comm, mpi_tmp_path):
     """io.on_root: rank 0's result is broadcast, and an error there (an OS error on a file, any
     other exception) is raised on every rank instead of leaving the others waiting."""
-    from fvk_dolfinx.io import on_root
+    from fvk_dolfinx.utils import on_root
 
     assert on_root(comm, lambda: comm.rank + 41) == 41
     missing = mpi_tmp_path / "no_such_file"

@@ -19,7 +19,8 @@ from mpi4py import MPI
 
 from fvk_dolfinx import DislocationLine, FvKPlate, Material, WedgeDisclination, from_gmsh
 from fvk_dolfinx.cases import find_stable_state, state_summary
-from fvk_dolfinx.io import rank0_print, write_json
+from fvk_dolfinx.io import write_json
+from fvk_dolfinx.utils import rank0_print
 
 parser = argparse.ArgumentParser(description="solve the tutorial's hexagonal plate")
 parser.add_argument("--mesh", type=pathlib.Path, default=pathlib.Path("hexagon.msh"))
