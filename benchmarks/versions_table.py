@@ -79,7 +79,7 @@ def compute(say) -> dict:
     from fvk_dolfinx.plate import FvKPlate
 
     comm = MPI.COMM_WORLD
-    paper = Material(E=40.0, D=0.01, nu=0.3)  # SPEC §7
+    paper = Material(E=40.0, D=0.01, nu=0.3)  # the paper's plate (section 4)
     pins = ("bottom_left", "bottom_right", "top_left")
     corners = ("bottom_left", "bottom_right", "top_right", "top_left")
     out: dict = {}

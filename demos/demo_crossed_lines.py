@@ -32,7 +32,7 @@
 # ``2 D b (Delta delta_L + Delta delta_L')``. Each fold alone is stress free; their crossing
 # at the centre is a point of singularity where small stresses concentrate. In the C0 interior
 # penalty method the fold is the prescribed jump ``[[d_n w]] = 2b`` in the facet terms on
-# ``L`` (SPEC §4).
+# ``L`` (docs/theory.md, 'How each defect enters').
 
 # %%
 import time

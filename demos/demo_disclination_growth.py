@@ -23,7 +23,7 @@
 #
 # ## The problem
 #
-# Without dislocations and with a flat reference (the paper's Secvk-discl-sp1):
+# Without dislocations and with a flat reference (the paper's eq. 5.6):
 #
 # $$ \frac1E \Delta^2\Phi + \frac12[w,w] = -\Theta - \Delta Q, \qquad
 #    D\Delta^2 w - [w,\Phi] = -D(1+\nu)\Delta P , $$

@@ -29,7 +29,7 @@
 # whose solution is the fold ``w = b |y - 1|`` (plus a rigid motion), stress free: the slope
 # ``d_y w`` jumps by ``2b`` across ``L``, whatever ``E`` and ``D``. In the C0 interior
 # penalty method the fold is the prescribed jump ``[[d_n w]] = 2b`` in the facet terms on
-# ``L`` (SPEC §4).
+# ``L`` (docs/theory.md, 'How each defect enters').
 
 # %%
 import time

@@ -22,7 +22,7 @@
 # ``e_theta = sin(theta) e_1 - cos(theta) e_2``, the loop ``C`` carries
 # ``alpha = b delta_C e_theta (x) e_r``, i.e. ``alpha^{12} = b delta_C sin^2 theta`` and
 # ``alpha^{21} = -b delta_C cos^2 theta``, and the equations become (the paper's
-# fvk-insurd5)
+# eq. 4.11)
 #
 # $$ \frac1E \Delta^2\Phi + \frac12[w,w] = 0, \qquad
 #    D\Delta^2 w - [w,\Phi] = 2 D b\, \Delta\delta_C : $$

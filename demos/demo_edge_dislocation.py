@@ -22,7 +22,7 @@
 #
 # An edge dislocation whose line pierces the plate at the centre ``o``, Burgers vector
 # ``b e_1``, is the point source ``J^a = b delta^a_1 delta_o`` of the first Föppl–von
-# Kármán equation (the paper's Firstvk-onlyd, SPEC §1):
+# Kármán equation (the paper's eq. 4.5; docs/theory.md):
 #
 # $$ \frac{1}{E}\Delta^2\Phi + \frac12[w,w] = 2 e_{ab} J^a_{,b}, \qquad
 #    D\Delta^2 w - [w,\Phi] = 0, $$
