@@ -1,13 +1,13 @@
 """Critical strengths of the paper's flat plates under mesh refinement (a benchmark, not a test).
 
-edge1 (SPEC §7): the 2 x 2 plate, E = 40, D = 0.01, nu = 0.3, an edge dislocation at the centre
-with Burgers vector (b, 0), three corners pinned. The flat state loses stability at a critical
-b (the paper: "around 0.02"). Computed by the linear buckling eigenproblem
-(:func:`fvk_dolfinx.buckling.critical_strength`) for uniform meshes h = 0.1, 0.05, ... with P2
-and P3, with a locally refined centre (size h/4 within 0.2 of the defect), and at some
-resolutions also by the continuation engine's bifurcation event on the flat branch. Then the
-same for a wedge disclination at the centre (four corners pinned): its critical angle for both
-signs (s = +1: Theta > 0, saddle; s = -1: cone).
+edge1 (the paper's case, cases/edge1.toml): the 2 x 2 plate, E = 40, D = 0.01, nu = 0.3, an
+edge dislocation at the centre with Burgers vector (b, 0), three corners pinned. The flat state
+loses stability at a critical b (the paper: "around 0.02"). Computed by the linear buckling
+eigenproblem (:func:`fvk_dolfinx.analysis.buckling.critical_strength`) for uniform meshes
+h = 0.1, 0.05, ... with P2 and P3, with a locally refined centre (size h/4 within 0.2 of the
+defect), and at some resolutions also by the continuation engine's bifurcation event on the
+flat branch. Then the same for a wedge disclination at the centre (four corners pinned): its
+critical angle for both signs (s = +1: Theta > 0, saddle; s = -1: cone).
 
 Run (serial or with mpirun; prints on rank 0):
 
@@ -25,14 +25,14 @@ import time
 
 from mpi4py import MPI
 
-from fvk_dolfinx.buckling import critical_strength
+from fvk_dolfinx.analysis.buckling import critical_strength
 from fvk_dolfinx.continuation import Continuation, Settings
 from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination
 from fvk_dolfinx.geometry import paper_plate
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
 
-# --- parameters (the paper's, SPEC §7) ----------------------------------------------------------
+# --- parameters (the paper's) -------------------------------------------------------------------
 MATERIAL = Material(E=40.0, D=0.01, nu=0.3)  # 2D Young's modulus, bending modulus, Poisson ratio
 EDGE1_PINS = ("bottom_left", "bottom_right", "top_left")
 CORNERS = ("bottom_left", "bottom_right", "top_right", "top_left")

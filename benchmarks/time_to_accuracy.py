@@ -36,7 +36,7 @@ import ufl
 from dolfinx import fem
 
 from fvk_dolfinx.adaptivity import adapt, circle_projection
-from fvk_dolfinx.buckling import buckled_state
+from fvk_dolfinx.analysis.buckling import buckled_state
 from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination
 from fvk_dolfinx.geometry import disc, rectangle
 from fvk_dolfinx.material import Material

@@ -72,7 +72,7 @@ def compute(say) -> dict:
     import test_closed_forms as cf
     import test_smoke_kirchhoff as kirchhoff
 
-    from fvk_dolfinx.buckling import buckled_state, critical_strength, flat_state
+    from fvk_dolfinx.analysis.buckling import buckled_state, critical_strength, flat_state
     from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination
     from fvk_dolfinx.geometry import paper_plate
     from fvk_dolfinx.material import Material

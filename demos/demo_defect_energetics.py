@@ -39,7 +39,7 @@ import warnings
 
 from mpi4py import MPI
 
-from fvk_dolfinx.buckling import buckled_state, critical_strength
+from fvk_dolfinx.analysis.buckling import buckled_state, critical_strength
 from fvk_dolfinx.defects import (
     EdgeDislocation,
     WedgeDisclination,

@@ -32,7 +32,7 @@ import time
 
 from mpi4py import MPI
 
-from fvk_dolfinx.buckling import buckled_state
+from fvk_dolfinx.analysis.buckling import buckled_state
 from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination
 from fvk_dolfinx.forces import relax_defects
 from fvk_dolfinx.geometry import Segment, rectangle

@@ -9,17 +9,17 @@ from petsc4py import PETSc
 
 import numpy as np
 import pytest
+from bratu import BratuProblem
 
-from fvk_dolfinx.bratu import BratuProblem
 from fvk_dolfinx.continuation import (
     Continuation,
     ContinuationError,
     ContinuationProblem,
-    MumpsInertia,
     Settings,
     read_vec_state,
     write_vec_state,
 )
+from fvk_dolfinx.solvers.la import MumpsInertia
 
 BRATU_FOLD = 6.80812  # continuum value of the fold of Bratu's problem on the unit square
 # Fold of the P2, 16 x 16 discretisation used below, as measured serially (the 2-rank pass must

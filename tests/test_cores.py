@@ -18,7 +18,7 @@ import pytest
 from scipy import integrate, special
 
 from fvk_dolfinx import cases
-from fvk_dolfinx.buckling import buckled_state
+from fvk_dolfinx.analysis.buckling import buckled_state
 from fvk_dolfinx.defects import (
     EULER_GAMMA,
     EdgeDislocation,

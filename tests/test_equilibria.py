@@ -24,9 +24,15 @@ import ufl
 
 from fvk_dolfinx import cases
 from fvk_dolfinx import equilibria as eq
-from fvk_dolfinx.buckling import buckled_state, critical_strength, fix_mode_sign, flat_state
-from fvk_dolfinx.continuation import MumpsInertia, read_vec_state, write_vec_state
+from fvk_dolfinx.analysis.buckling import (
+    buckled_state,
+    critical_strength,
+    fix_mode_sign,
+    flat_state,
+)
+from fvk_dolfinx.continuation import read_vec_state, write_vec_state
 from fvk_dolfinx.newton import NewtonError
+from fvk_dolfinx.solvers.la import MumpsInertia
 from fvk_dolfinx.state import evaluate
 
 comm = MPI.COMM_WORLD

@@ -16,7 +16,7 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
-from fvk_dolfinx.buckling import (
+from fvk_dolfinx.analysis.buckling import (
     FlatStateError,
     buckled_state,
     critical_strength,
@@ -29,7 +29,7 @@ from fvk_dolfinx.geometry import paper_plate
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
 
-MATERIAL = Material(E=40.0, D=0.01, nu=0.3)  # the paper's plate (SPEC §7)
+MATERIAL = Material(E=40.0, D=0.01, nu=0.3)  # the paper's plate (cases/edge1.toml)
 EDGE1_PINS = ("bottom_left", "bottom_right", "top_left")
 CORNERS = ("bottom_left", "bottom_right", "top_right", "top_left")
 

@@ -373,7 +373,8 @@ def test_resume_with_another_mesh_is_refused(tmp_path):
 def test_bratu_checkpoint_on_another_number_of_ranks_is_refused(mpi_tmp_path):
     """A problem whose state files hold the parallel dof order: a checkpoint written on one
     rank is refused on two at once (in the serial pass: the same rank count is accepted)."""
-    from fvk_dolfinx.bratu import BratuProblem
+    from bratu import BratuProblem
+
     from fvk_dolfinx.continuation import Continuation, Settings
 
     world = MPI.COMM_WORLD

@@ -1,4 +1,4 @@
-"""The Bratu problem, a small test problem for the continuation engine.
+"""The Bratu problem, a small test problem for the continuation engine (tests only).
 
     -Lap u = lam exp(u) in the unit square,  u = 0 on the boundary.
 
@@ -20,7 +20,8 @@ import dolfinx.fem.petsc
 import numpy as np
 import ufl
 
-from fvk_dolfinx.continuation import MumpsInertia, read_vec_state, write_vec_state
+from fvk_dolfinx.continuation import read_vec_state, write_vec_state
+from fvk_dolfinx.solvers.la import MumpsInertia
 
 
 class BratuProblem:

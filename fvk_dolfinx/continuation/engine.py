@@ -1,499 +1,39 @@
-"""Pseudo-arclength continuation of F(u, lam) = 0, folds, bifurcations and branch switching.
-
-The engine knows nothing of plates: it asks a problem object (`ContinuationProblem`) for its
-residual, Jacobian, parameter derivative, functionals and stability count, all on PETSc objects.
-
-Method (Keller). A path point is (u, lam) with a unit tangent t = (t_u, t_lam) in the norm
-
-    ||(x, mu)||^2 = w <x, x> + mu^2,   <x, y> = problem.inner(x, y) or x.y / N (N: global size)
-
-so that with the default inner product the state counts as its root-mean-square value and is
-weighted comparably with the parameter whatever the mesh; `w` is `Settings.state_weight`.
-A step of length ds predicts (u, lam) + ds t and corrects with Newton on
-
-    F(u, lam) = 0,   w <t_u, u - u0> + t_lam (lam - lam0) - ds = 0,
-
-each iteration solved by block elimination: J is factored once (KSP preonly, MUMPS), then
-J z1 = -F and J z2 = -dF/dlam with that factorisation, and the scalar update follows from the
-constraint. The next tangent solves the same bordered system with the previous tangent as the
-border row, which keeps its orientation. Steps grow after fast corrector convergence, halve on
-failure or when the tangent turns by more than `Settings.max_angle`, down to `Settings.ds_min`.
-
-Events between two consecutive points (a, b), located on the arclength s in (0, ds) of the step
-from a:
-- fold: t_lam changes sign; Illinois (regula falsi) on s for t_lam(s) = 0;
-- bifurcation: the stability count changes (without a fold explaining a change by one);
-  bisection on s, then the eigenvalue of J nearest 0 is computed there with SLEPc.
-The located bifurcation state is written to a file; `Continuation.switch_branch` takes the
-kernel vector of J there (SLEPc shift-and-invert at 0, MUMPS) as the new tangent (t_u, 0), which
-is the pitchfork's buckled direction off a symmetric branch.
-
-Files in `output_dir` for a path called NAME (all written by rank 0 or collectively):
-- NAME.csv: one row per point, appended and flushed as the run goes;
-- NAME_checkpoint.json plus NAME_state_K.dat and NAME_tangent_K.dat: the last accepted step,
-  committed atomically (the json is written to a temporary name and renamed last);
-- NAME_point_R.dat: the state at each located bifurcation (R is its CSV row);
-- NAME.png: the bifurcation diagram, at the end of the run (also after a failure).
-The checkpoint records the number of ranks, the state's global size and the problem's
-`checkpoint_layout()` (a plate's: mesh fingerprint, degree, dof counts); `Continuation.resume`
-refuses a mismatch at once, saying what differs. The number of ranks may differ only if the
-problem's state files do not depend on the partition (a plate's do not: its states are written
-by dof coordinates); others hold vectors in the problem's parallel dof order.
-"""
+"""The continuation engine: the bordered predictor-corrector, fold and bifurcation location,
+branch switching, and the run's table and checkpoints (the method: the package docstring of
+:mod:`fvk_dolfinx.continuation`)."""
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import json
 import math
 import os
 import pathlib
 from collections.abc import Callable
-from typing import Any, Protocol, runtime_checkable
 
-from mpi4py import MPI
 from petsc4py import PETSc
 
 import numpy as np
 
+from fvk_dolfinx.continuation.problem import ContinuationProblem, PathStart
+from fvk_dolfinx.continuation.records import (
+    ContinuationError,
+    ContinuationResult,
+    PathPoint,
+    Settings,
+    append_point,
+    check_layout,
+    plot_diagram,
+    read_checkpoint,
+    read_points,
+    write_checkpoint,
+    write_header,
+)
+from fvk_dolfinx.solvers.la import gives_inertia, push_options
 from fvk_dolfinx.utils import on_root
 
-__all__ = [
-    "Continuation",
-    "ContinuationError",
-    "ContinuationProblem",
-    "ContinuationResult",
-    "MumpsInertia",
-    "PathPoint",
-    "PathStart",
-    "Settings",
-    "plot_diagram",
-    "read_vec_state",
-    "write_vec_state",
-]
+__all__ = ["Continuation"]
 
 
-# ------------------------------------------------------------------------------------------------
-# The problem contract
-# ------------------------------------------------------------------------------------------------
-@runtime_checkable
-class ContinuationProblem(Protocol):
-    """What the continuation engine needs from a problem F(u, lam) = 0.
-
-    Every vector the engine passes in was made by `create_state` (same parallel layout, ghosted
-    if the problem's vectors are). All methods are collective on `comm`. Dirichlet conditions
-    enter as rows F = u - g (with identity rows in J and zero rows in dF/dlam) so that the
-    system stays square.
-
-    Optional members the engine uses when present:
-        options_prefix (str): PETSc options prefix, the same on every rank; the engine's own
-            solvers live under OPTIONS_PREFIX + "cont_".
-        inner(x, y) -> float: the state inner product used in the arclength norm (default:
-            x.y / global size).
-        petsc_options (dict): the linear solver of J (default: the plate's MUMPS options);
-            `Settings.solver_options` override it.
-        stability_from_inertia(negative, zero, positive) -> int: the stability count from the
-            inertia of J. With it, and a MUMPS LDL^T solver with ICNTL(24) = ICNTL(13) = 1, the
-            count at a new point comes from the factor of its tangent solve (one factorisation
-            fewer per step); `stability` is still called where no such factor is at hand.
-        checkpoint_layout() -> dict: JSON-ready numbers that identify the discretisation (e.g.
-            a mesh fingerprint), recorded in checkpoints and compared on `resume`. With the key
-            "partition_independent": True the problem's state files may be read with another
-            number of ranks; otherwise `resume` refuses a different rank count.
-    """
-
-    comm: MPI.Comm
-
-    def create_state(self) -> PETSc.Vec:
-        """A new state vector (its values are not used)."""
-        ...
-
-    def create_jacobian(self) -> PETSc.Mat:
-        """A new matrix with the Jacobian's layout and sparsity."""
-        ...
-
-    def residual(self, u: PETSc.Vec, lam: float, F: PETSc.Vec) -> None:
-        """Assemble F(u, lam) into F (overwritten)."""
-        ...
-
-    def jacobian(self, u: PETSc.Vec, lam: float, J: PETSc.Mat) -> None:
-        """Assemble dF/du(u, lam) into J (overwritten and assembled); symmetric for us."""
-        ...
-
-    def dF_dlam(self, u: PETSc.Vec, lam: float, out: PETSc.Vec) -> None:
-        """Assemble dF/dlam(u, lam) into out (overwritten)."""
-        ...
-
-    def functionals(self, u: PETSc.Vec, lam: float) -> dict[str, float]:
-        """Global scalar values to record (the same keys, in the same order, every call)."""
-        ...
-
-    def stability(self, u: PETSc.Vec, lam: float) -> int | None:
-        """Number of unstable directions at a converged state (None: cannot tell)."""
-        ...
-
-    def write_state(self, u: PETSc.Vec, lam: float, path: str) -> None:
-        """Write (u, lam) to path (the engine never passes the path of a good file)."""
-        ...
-
-    def read_state(self, path: str) -> tuple[PETSc.Vec, float]:
-        """Read what `write_state` wrote, as a new vector (with the same number of ranks)."""
-        ...
-
-
-# ------------------------------------------------------------------------------------------------
-# Helpers the problems can share
-# ------------------------------------------------------------------------------------------------
-# Options of a MUMPS LDL^T factorisation whose inertia is reliable (SPEC §5, MumpsInertia).
-_INERTIA = {"pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps",
-            "mat_mumps_icntl_24": "1", "mat_mumps_icntl_13": "1"}
-
-
-def _push_options(prefix: str, options: dict[str, Any]) -> None:
-    """Put options into the PETSc database under prefix (None means a flag without value)."""
-    db = PETSc.Options(prefix)
-    for key, value in options.items():
-        db[key] = "" if value is None else value
-
-
-class MumpsInertia:
-    """Inertia (negative, zero, positive eigenvalue counts) of a symmetric matrix by MUMPS LDL^T.
-
-    The factorisation is PETSc's Cholesky with MUMPS (symmetric indefinite, sym = 2), with null
-    pivot detection (ICNTL(24) = 1) and the root node factored without ScaLAPACK
-    (ICNTL(13) = 1), which the inertia needs in parallel.
-
-    Args:
-        comm: communicator of the matrices.
-        options_prefix: PETSc options prefix (the same on every rank).
-        options: extra options under that prefix.
-    """
-
-    def __init__(self, comm: MPI.Comm, options_prefix: str, options: dict | None = None):
-        defaults = {
-            "ksp_type": "preonly",
-            "pc_type": "cholesky",
-            "pc_factor_mat_solver_type": "mumps",
-            "mat_mumps_icntl_24": 1,
-            "mat_mumps_icntl_13": 1,
-        }
-        _push_options(options_prefix, defaults | (options or {}))
-        self._ksp = PETSc.KSP().create(comm)
-        self._ksp.setOptionsPrefix(options_prefix)
-        self._ksp.setFromOptions()
-
-    def __call__(self, J: PETSc.Mat) -> tuple[int, int, int]:
-        """(negative, zero, positive) counts for the assembled symmetric matrix J."""
-        J.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-        self._ksp.setOperators(J)
-        self._ksp.setUp()
-        negative, zero, positive = self._ksp.getPC().getFactorMatrix().getInertia()
-        # Release the factor (and the reference to J) until the next call.
-        self._ksp.reset()
-        self._ksp.setFromOptions()
-        return int(negative), int(zero), int(positive)
-
-    def destroy(self) -> None:
-        """Free the KSP."""
-        self._ksp.destroy()
-
-
-def write_vec_state(u: PETSc.Vec, lam: float, path: str | os.PathLike) -> None:
-    """Write (u, lam) to a PETSc binary file, atomically (temporary name, then rename).
-
-    Collective. The vector is stored in PETSc's global order, so reading it back into a vector
-    with the same parallel layout (same number of ranks, same partition) restores it exactly.
-    """
-    comm = u.getComm().tompi4py()
-    path = str(path)
-    tmp = path + ".tmp"
-    viewer = PETSc.Viewer().createBinary(tmp, mode="w", comm=u.getComm())
-    u.view(viewer)
-    lam_vec = PETSc.Vec().createMPI((1 if comm.rank == 0 else 0, 1), comm=u.getComm())
-    if comm.rank == 0:
-        lam_vec.setValue(0, lam)
-    lam_vec.assemble()
-    lam_vec.view(viewer)
-    viewer.destroy()
-    lam_vec.destroy()
-    comm.barrier()
-
-    def rename():
-        os.replace(tmp, path)
-        for info in (tmp + ".info", path + ".info"):
-            if os.path.exists(info):
-                os.remove(info)
-
-    on_root(comm, rename)  # an OS error is raised on every rank, none left waiting
-
-
-def read_vec_state(u: PETSc.Vec, path: str | os.PathLike) -> float:
-    """Load the vector of a `write_vec_state` file into u (same layout); returns lam."""
-    viewer = PETSc.Viewer().createBinary(str(path), mode="r", comm=u.getComm())
-    u.load(viewer)
-    comm = u.getComm().tompi4py()
-    lam_vec = PETSc.Vec().createMPI((1 if comm.rank == 0 else 0, 1), comm=u.getComm())
-    lam_vec.load(viewer)
-    lam = comm.bcast(float(lam_vec.getArray()[0]) if comm.rank == 0 else None, root=0)
-    viewer.destroy()
-    lam_vec.destroy()
-    return lam
-
-
-# ------------------------------------------------------------------------------------------------
-# Settings, points, results
-# ------------------------------------------------------------------------------------------------
-@dataclasses.dataclass
-class Settings:
-    """Parameters of the continuation.
-
-    Attributes:
-        ds: initial arclength step.
-        ds_min: smallest step before giving up (ContinuationError).
-        ds_max: largest step.
-        grow: step factor after a fast corrector (at most `fast_its` Newton iterations).
-        fast_its: Newton iterations counted as fast.
-        max_its: Newton iterations per corrector.
-        atol: absolute tolerance on ||F||_2.
-        rtol: tolerance on ||F||_2 relative to the predictor's residual.
-        max_angle: largest turn of the tangent in one step (radians) before the step is redone
-            with half the step.
-        state_weight: w in the arclength norm w <x, x> + mu^2.
-        event_tol: arclength bracket at which fold/bifurcation location stops.
-        fold_tol: |t_lam| at which fold location stops.
-        max_event_its: iterations of an event location.
-        solver_options: KSP/PC options of the corrector (under PREFIX + "cont_").
-        eps_options: SLEPc options of the kernel computation (under PREFIX + "cont_eps_").
-        diagram_functional: functional on the diagram's vertical axis (default: the first).
-    """
-
-    ds: float = 0.1
-    ds_min: float = 1e-4
-    ds_max: float = 1.0
-    grow: float = 1.5
-    fast_its: int = 3
-    max_its: int = 10
-    atol: float = 1e-9  # the round-off floor of |F| reaches 1.75e-10 at 2.6e5 unknowns
-    rtol: float = 1e-10
-    max_angle: float = 0.5
-    state_weight: float = 1.0
-    event_tol: float = 1e-6
-    fold_tol: float = 1e-8
-    max_event_its: int = 60
-    solver_options: dict[str, Any] = dataclasses.field(default_factory=dict)
-    eps_options: dict[str, Any] = dataclasses.field(default_factory=dict)
-    diagram_functional: str | None = None
-
-
-KINDS = ("start", "regular", "fold", "bifurcation", "target")
-
-
-@dataclasses.dataclass
-class PathPoint:
-    """One point of a path (one CSV row).
-
-    Attributes:
-        step: accepted step that produced it (0: the start; events carry their step's number).
-        kind: 'start', 'regular', 'fold', 'bifurcation' or 'target' (landed on lam_target).
-        lam: parameter value.
-        ds: the step's arclength (for an event: the arclength from the previous point).
-        newton_its: corrector iterations.
-        stability: unstable directions (None if unknown, and at folds, where it is ambiguous).
-        arclength: cumulative arclength from the start of the path.
-        functionals: the problem's functionals.
-        tangent_lam: parameter component of the unit tangent (|t_lam| < fold_tol at a fold).
-        eigenvalue: at a bifurcation, the eigenvalue of J nearest 0.
-        bracket: arclength width of the final bracket of an event location.
-        state_file: file name (in the output folder) of the state at a bifurcation.
-    """
-
-    step: int
-    kind: str
-    lam: float
-    ds: float
-    newton_its: int
-    stability: int | None
-    arclength: float
-    functionals: dict[str, float]
-    tangent_lam: float | None = None
-    eigenvalue: float | None = None
-    bracket: float | None = None
-    state_file: str | None = None
-
-
-_FIXED_COLUMNS = (
-    "step", "kind", "lam", "ds", "newton_its", "stability", "arclength",
-    "tangent_lam", "eigenvalue", "bracket", "state_file",
-)  # fmt: skip
-
-
-def _point_to_row(p: PathPoint, names: list[str]) -> list[str]:
-    def num(x):
-        return "" if x is None else repr(float(x))
-
-    fixed = [
-        str(p.step), p.kind, num(p.lam), num(p.ds), str(p.newton_its),
-        "" if p.stability is None else str(p.stability), num(p.arclength),
-        num(p.tangent_lam), num(p.eigenvalue), num(p.bracket), p.state_file or "",
-    ]  # fmt: skip
-    return fixed + [num(p.functionals[n]) for n in names]
-
-
-def _row_to_point(row: dict[str, str], names: list[str]) -> PathPoint:
-    def opt(key, kind=float):
-        return None if row[key] == "" else kind(row[key])
-
-    return PathPoint(
-        step=int(row["step"]), kind=row["kind"], lam=float(row["lam"]), ds=float(row["ds"]),
-        newton_its=int(row["newton_its"]), stability=opt("stability", int),
-        arclength=float(row["arclength"]), functionals={n: float(row[n]) for n in names},
-        tangent_lam=opt("tangent_lam"), eigenvalue=opt("eigenvalue"), bracket=opt("bracket"),
-        state_file=row["state_file"] or None,
-    )  # fmt: skip
-
-
-@dataclasses.dataclass
-class PathStart:
-    """Where a path starts: a converged state and the tangent of its first step.
-
-    Attributes:
-        u: converged state.
-        lam: its parameter.
-        tangent_u, tangent_lam: unit tangent (in the arclength norm) of the first step.
-        ds: first step (None: `Settings.ds`).
-        skip_first_bifurcation: do not look for a stability change in the first step (the
-            start is a bifurcation point itself, whose count is ambiguous).
-    """
-
-    u: PETSc.Vec
-    lam: float
-    tangent_u: PETSc.Vec
-    tangent_lam: float
-    ds: float | None = None
-    skip_first_bifurcation: bool = True
-
-
-@dataclasses.dataclass
-class ContinuationResult:
-    """The outcome of a run.
-
-    Attributes:
-        points: every point of the path, in path order (the CSV rows).
-        u, lam: final state.
-        tangent_u, tangent_lam: final unit tangent.
-        status: 'target', 'max_steps', 'max_special' or 'failed'.
-        csv_path, png_path, output_dir: files.
-    """
-
-    points: list[PathPoint]
-    u: PETSc.Vec | None
-    lam: float
-    tangent_u: PETSc.Vec | None
-    tangent_lam: float
-    status: str
-    csv_path: pathlib.Path
-    png_path: pathlib.Path
-    output_dir: pathlib.Path
-
-    @property
-    def folds(self) -> list[PathPoint]:
-        """The located folds."""
-        return [p for p in self.points if p.kind == "fold"]
-
-    @property
-    def bifurcations(self) -> list[PathPoint]:
-        """The located bifurcations."""
-        return [p for p in self.points if p.kind == "bifurcation"]
-
-    def destroy(self) -> None:
-        """Free the final state's vectors."""
-        for v in (self.u, self.tangent_u):
-            if v is not None:
-                v.destroy()
-
-
-class ContinuationError(RuntimeError):
-    """The corrector failed down to the smallest step.
-
-    Attributes:
-        lam: parameter of the last good point.
-        ds: the last step tried.
-        residual: ||F|| of the last corrector iterate.
-        result: the path up to the last good point (its files are intact).
-    """
-
-    def __init__(self, message: str, lam: float, ds: float, residual: float, result=None):
-        super().__init__(message)
-        self.lam, self.ds, self.residual, self.result = lam, ds, residual, result
-
-
-# ------------------------------------------------------------------------------------------------
-# Diagram
-# ------------------------------------------------------------------------------------------------
-def _segment_stable(a: PathPoint, b: PathPoint) -> bool | None:
-    """Stability of the path between two points (a special point's own count is ambiguous)."""
-    special = ("fold", "bifurcation", "start")
-    ref = a if b.kind in special and a.kind not in special else b
-    return None if ref.stability is None else ref.stability == 0
-
-
-def plot_diagram(
-    paths: list[list[PathPoint]],
-    path: str | os.PathLike,
-    functional: str | None = None,
-    labels: list[str] | None = None,
-    title: str | None = None,
-) -> None:
-    """Draw lam against a functional: stable solid, unstable dashed, unknown dotted.
-
-    Folds are marked with circles, bifurcations with stars. Call on one rank only (the engine
-    calls it on rank 0); the file is written atomically.
-
-    Args:
-        paths: one list of points per branch.
-        path: PNG file name.
-        functional: vertical axis (default: the first functional).
-        labels: legend entries, one per branch.
-        title: figure title.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4.5))
-    styles = {True: "-", False: "--", None: ":"}
-    for i, points in enumerate(paths):
-        if not points:
-            continue
-        name = functional or next(iter(points[0].functionals))
-        color = f"C{i}"
-        for a, b in zip(points[:-1], points[1:], strict=True):
-            ax.plot([a.lam, b.lam], [a.functionals[name], b.functionals[name]],
-                    styles[_segment_stable(a, b)], color=color, lw=1.5)  # fmt: skip
-        ax.plot([], [], "-", color=color, label=labels[i] if labels else None)
-        for kind, marker in (("fold", "o"), ("bifurcation", "*")):
-            sel = [p for p in points if p.kind == kind]
-            ax.plot([p.lam for p in sel], [p.functionals[name] for p in sel], marker,
-                    color="k", ms=8, mfc="none" if kind == "fold" else "k", ls="none")  # fmt: skip
-        ax.set_ylabel(name)
-    ax.set_xlabel("lam")
-    ax.plot([], [], "k-", label="stable")
-    ax.plot([], [], "k--", label="unstable")
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title)
-    fig.tight_layout()
-    tmp = str(path) + ".tmp"
-    fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-
-
-# ------------------------------------------------------------------------------------------------
-# The engine
-# ------------------------------------------------------------------------------------------------
 @dataclasses.dataclass
 class _Step:
     """Outcome of one corrector."""
@@ -540,9 +80,7 @@ class Continuation:
         self.callback = callback
         prefix = options_prefix or getattr(problem, "options_prefix", None) or "fvk_"
         self._prefix = prefix + "cont_"
-        if self.comm.rank == 0:
-            self.output_dir.mkdir(parents=True, exist_ok=True)
-        self.comm.barrier()
+        on_root(self.comm, lambda: self.output_dir.mkdir(parents=True, exist_ok=True))
         self._J = problem.create_jacobian()
         self._ksp = self._make_ksp()
         self._F, self._F_lam = problem.create_state(), problem.create_state()
@@ -572,19 +110,19 @@ class Continuation:
 
     # -- linear algebra --------------------------------------------------------------------------
     def _make_ksp(self) -> PETSc.KSP:
-        # The problem's own linear solver when it names one (a plate: MUMPS LDL^T), else LU.
+        # The problem's own linear solver when it names one (e.g. MUMPS LDL^T), else MUMPS LU.
         defaults = dict(getattr(self.problem, "petsc_options", None) or
                         {"ksp_type": "preonly", "pc_type": "lu",
                          "pc_factor_mat_solver_type": "mumps"})  # fmt: skip
         options = defaults | self.settings.solver_options
-        _push_options(self._prefix, options)
+        push_options(self._prefix, options)
         ksp = PETSc.KSP().create(self.comm)
         ksp.setOptionsPrefix(self._prefix)
         ksp.setFromOptions()
         # A problem that turns an inertia into its stability count gets it from the factor of
         # the tangent solve at each new point (the same J), not from a factorisation of its own.
-        self._inertia_ok = hasattr(self.problem, "stability_from_inertia") and all(
-            str(options.get(k, "")) == v for k, v in _INERTIA.items())
+        self._inertia_ok = (hasattr(self.problem, "stability_from_inertia")
+                            and gives_inertia(options))
         self._factored_at = None
         return ksp
 
@@ -786,7 +324,7 @@ class Continuation:
             "st_pc_type": "lu",
             "st_pc_factor_mat_solver_type": "mumps",
         }
-        _push_options(prefix, defaults | self.settings.eps_options)
+        push_options(prefix, defaults | self.settings.eps_options)
         self._factored_at = None  # J is reassembled below, its factor left behind
         self.problem.jacobian(u, lam, self._J)
         eps = SLEPc.EPS().create(self.comm)
@@ -812,29 +350,13 @@ class Continuation:
         return sorted(pairs, key=lambda p: abs(p[0]))
 
     # -- table and checkpoints -------------------------------------------------------------------
-    def _open_table(self) -> None:
-        def write():
-            tmp = str(self.csv_path) + ".tmp"
-            with open(tmp, "w", newline="") as f:
-                csv.writer(f).writerow(list(_FIXED_COLUMNS) + self._names)
-            os.replace(tmp, self.csv_path)
-
-        on_root(self.comm, write)
-
     def _record(self, point: PathPoint, points: list[PathPoint]) -> None:
         """Append a point to the list and the CSV (rank 0, flushed)."""
         if not self._names:
             self._names = list(point.functionals)
-            self._open_table()
+            write_header(self.comm, self.csv_path, self._names)
         points.append(point)
-
-        def append():
-            with open(self.csv_path, "a", newline="") as f:
-                csv.writer(f).writerow(_point_to_row(point, self._names))
-                f.flush()
-                os.fsync(f.fileno())
-
-        on_root(self.comm, append)
+        append_point(self.comm, self.csv_path, point, self._names)
         self._log(self._progress(point))
 
     def _progress(self, p: PathPoint) -> str:
@@ -860,27 +382,11 @@ class Continuation:
         files = {"state": f"{self.name}_state_{k}.dat", "tangent": f"{self.name}_tangent_{k}.dat"}
         self.problem.write_state(u, lam, str(self.output_dir / files["state"]))
         self.problem.write_state(tu, tlam, str(self.output_dir / files["tangent"]))
-        layout = self._layout()
-
-        def commit():
-            old = self._read_json() if self.checkpoint_path.exists() else None
-            tmp = str(self.checkpoint_path) + ".tmp"
-            with open(tmp, "w") as f:
-                json.dump(state | files | {"functionals": self._names, "layout": layout}, f,
-                          indent=1)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.checkpoint_path)
-            if old is not None:  # the previous step's files are no longer referenced
-                for key in ("state", "tangent"):
-                    if old[key] != files[key]:
-                        (self.output_dir / old[key]).unlink(missing_ok=True)
-
-        on_root(self.comm, commit)
+        record = state | files | {"functionals": self._names, "layout": self._layout()}
+        write_checkpoint(self.comm, self.checkpoint_path, record)
 
     def _read_json(self) -> dict:
-        with open(self.checkpoint_path) as f:
-            return json.load(f)
+        return read_checkpoint(self.checkpoint_path)
 
     def _layout(self) -> dict:
         """What a checkpoint must match to be resumed: ranks, state size, the problem's own
@@ -894,20 +400,7 @@ class Continuation:
             self._log(f"warning: {self.checkpoint_path.name} records no layout (ranks, sizes, "
                       "mesh); resuming unchecked")
             return
-        now = self._layout()
-        keys = [k for k in sorted(set(saved) | set(now)) if k != "partition_independent"]
-        if saved.get("partition_independent") and now.get("partition_independent"):
-            keys.remove("ranks")
-        differ = [k for k in keys if saved.get(k) != now.get(k)]
-        if differ:
-            raise ValueError(
-                f"cannot resume {self.checkpoint_path}: it was written for another "
-                + ("number of ranks or " if "ranks" in differ else "") + "discretisation ("
-                + "; ".join(f"{k}: checkpoint {saved.get(k)!r}, now {now.get(k)!r}"
-                            for k in differ)
-                + "). Resume with the run's mesh, degree"
-                + (f" and mpirun -n {saved['ranks']}" if "ranks" in differ else "")
-                + ", or start the path again")
+        check_layout(self.checkpoint_path, saved, self._layout())
 
     # -- the path --------------------------------------------------------------------------------
     def run(
@@ -948,11 +441,7 @@ class Continuation:
             if not first.ok:
                 raise ContinuationError(
                     f"the first state does not converge at lam = {lam0:.8g} "
-                    f"(|F| = {first.residual:.3e}, {first.reason})",
-                    lam0,
-                    0.0,
-                    first.residual,
-                )
+                    f"(|F| = {first.residual:.3e}, {first.reason})", lam0, 0.0, first.residual)
             u, lam = first.u, first.lam
             tu, tlam = self._tangent(u, lam, None, float(np.sign(direction) or 1.0))
             its, ds, skip = first.its, self.settings.ds, False
@@ -987,28 +476,13 @@ class Continuation:
         state = on_root(self.comm, self._read_json)
         self._check_layout(state.get("layout"))
         self._names = state["functionals"]
-        points = on_root(self.comm, lambda: self._trim_table(state["rows"]))
+        points = read_points(self.comm, self.csv_path, self._names, state["rows"])
         u, lam = self.problem.read_state(str(self.output_dir / state["state"]))
         tu, tlam = self.problem.read_state(str(self.output_dir / state["tangent"]))
         self._log(f"resuming {self.name} at step {state['step']}, lam {lam:.8g}")
         state = {k: state[k] for k in ("step", "ds", "rows", "n_special", "arclength",
                                        "stability", "skip_bifurcation")}  # fmt: skip
         return self._loop(state, points, u, lam, tu, tlam, lam_target, max_steps, max_special)
-
-    def _trim_table(self, rows: int) -> list[PathPoint]:
-        """Keep the header and the first `rows` rows of the CSV (rank 0); return them."""
-        with open(self.csv_path, newline="") as f:
-            table = list(csv.DictReader(f))
-        if len(table) < rows:
-            raise RuntimeError(f"{self.csv_path} has {len(table)} rows, the checkpoint {rows}")
-        if len(table) > rows:
-            tmp = str(self.csv_path) + ".tmp"
-            with open(tmp, "w", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=list(_FIXED_COLUMNS) + self._names)
-                writer.writeheader()
-                writer.writerows(table[:rows])
-            os.replace(tmp, self.csv_path)
-        return [_row_to_point(r, self._names) for r in table[:rows]]
 
     @staticmethod
     def _check_stops(lam_target, max_steps, max_special) -> None:
@@ -1091,11 +565,7 @@ class Continuation:
                     f"continuation failed after lam = {lam:.10g} (step {state['step']}): the "
                     f"corrector at ds = {ds:.3g} ended with {why} (|F| = {step.residual:.3e}) "
                     f"and ds_min = {s.ds_min:.3g} forbids halving; the last good state is in "
-                    f"{self.output_dir / self.checkpoint_path.name}",
-                    lam,
-                    ds,
-                    step.residual,
-                )
+                    f"{self.output_dir / self.checkpoint_path.name}", lam, ds, step.residual)
             ds *= 0.5
 
     def _events_and_target(self, state, points, base, new, lam_target, skip_bifurcation):
@@ -1145,54 +615,35 @@ class Continuation:
         self._tmp.axpy(-1.0, y)
         return self._dot(self._tmp, self._tmp)
 
-    def _fold_point(self, state, base, ds, t_lam):
-        found = self._locate_fold(base, ds, t_lam)
+    @staticmethod
+    def _located(found, what: str, state, base, ds):
+        """An event location's result, or ContinuationError if it failed (None)."""
         if found is None:
             raise ContinuationError(
-                f"fold location failed in step {state['step']} after lam = {base[1]:.10g}",
+                f"{what} location failed in step {state['step']} after lam = {base[1]:.10g}",
                 base[1], ds, math.nan)  # fmt: skip
-        f_step, s, g, width = found
+        return found
+
+    def _fold_point(self, state, base, ds, t_lam):
+        found = self._locate_fold(base, ds, t_lam)
+        f_step, s, g, width = self._located(found, "fold", state, base, ds)
         # The stability count at the fold itself is ambiguous (an eigenvalue of J is ~0).
-        point = self._make_point(
-            state["step"],
-            "fold",
-            f_step.u,
-            f_step.lam,
-            s,
-            f_step.its,
-            state["arclength"] + s,
-            None,
-            tangent_lam=g,
-            bracket=width,
-        )
+        point = self._make_point(state["step"], "fold", f_step.u, f_step.lam, s, f_step.its,
+                                 state["arclength"] + s, None, tangent_lam=g, bracket=width)
         f_step.u.destroy()
         return s, point
 
     def _bifurcation_point(self, state, base, ds, count_a, row):
         found = self._locate_bifurcation(base, ds, count_a)
-        if found is None:
-            raise ContinuationError(
-                f"bifurcation location failed in step {state['step']} after lam = {base[1]:.10g}",
-                base[1], ds, math.nan)  # fmt: skip
-        b_step, s, t_lam, width = found
+        b_step, s, t_lam, width = self._located(found, "bifurcation", state, base, ds)
         value, vec = self._kernel(b_step.u, b_step.lam)[0]
         vec.destroy()
         state_file = f"{self.name}_point_{row}.dat"
         self.problem.write_state(b_step.u, b_step.lam, str(self.output_dir / state_file))
-        point = self._make_point(
-            state["step"],
-            "bifurcation",
-            b_step.u,
-            b_step.lam,
-            s,
-            b_step.its,
-            state["arclength"] + s,
-            self._stability(b_step.u, b_step.lam),
-            tangent_lam=t_lam,
-            eigenvalue=value,
-            bracket=width,
-            state_file=state_file,
-        )
+        point = self._make_point(state["step"], "bifurcation", b_step.u, b_step.lam, s,
+                                 b_step.its, state["arclength"] + s,
+                                 self._stability(b_step.u, b_step.lam), tangent_lam=t_lam,
+                                 eigenvalue=value, bracket=width, state_file=state_file)
         b_step.u.destroy()
         return s, point
 
@@ -1208,11 +659,7 @@ class Continuation:
         if not landed.ok:
             raise ContinuationError(
                 f"landing on lam_target = {lam_target:.10g} failed from lam = {lam0:.10g} "
-                f"(|F| = {landed.residual:.3e})",
-                lam0,
-                lam_target - lam0,
-                landed.residual,
-            )
+                f"(|F| = {landed.residual:.3e})", lam0, lam_target - lam0, landed.residual)
         landed.lam = lam_target  # exactly, not up to round-off
         t_u, t_lam = self._tangent(landed.u, landed.lam, tu, tlam)
         return landed, t_u, t_lam
