@@ -412,8 +412,20 @@ PRIVATE_MODULES = {"compat", "__main__", "__init__"}
 
 
 def _public_modules() -> list[str]:
-    return sorted(p.stem for p in (ROOT / "fvk_dolfinx").glob("*.py")
-                  if p.stem not in PRIVATE_MODULES and not p.stem.startswith("_"))
+    """Dotted names below fvk_dolfinx of the modules with their own code (subpackages'
+    ``__init__`` files re-export and are left out, except where they define something)."""
+    package = ROOT / "fvk_dolfinx"
+    names = []
+    for p in package.rglob("*.py"):
+        parts = p.relative_to(package).with_suffix("").parts
+        if p.stem == "__init__":
+            parts = parts[:-1]
+            if not parts:
+                continue
+        if any(part in PRIVATE_MODULES or part.startswith("_") for part in parts):
+            continue
+        names.append(".".join(parts))
+    return sorted(names)
 
 
 def _members(modname: str) -> tuple[list[str], list[tuple[str, str]]]:
