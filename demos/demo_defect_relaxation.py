@@ -13,7 +13,7 @@
 # This demo shows how to
 #
 # * compute the configurational (Peach-Koehler, Eshelby) force ``F = -dPi/dx_o`` on point
-#   defects with `state.defect_forces()` (docs/derivations/forces.md),
+#   defects with `fvk_dolfinx.defect_forces(state)` (docs/derivations/forces.md),
 # * let defects move along their forces with `fvk_dolfinx.relax_defects` (a damped gradient
 #   flow: solve, measure the forces, move, repeat),
 # * compare an edge dislocation released off-centre in a free square, flat (sub-critical b)
@@ -32,9 +32,9 @@ import time
 
 from mpi4py import MPI
 
+from fvk_dolfinx.analysis.relaxation import relax_defects
 from fvk_dolfinx.buckling import buckled_state
 from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination
-from fvk_dolfinx.forces import relax_defects
 from fvk_dolfinx.geometry import Segment, rectangle
 from fvk_dolfinx.io import demo_parser, write_json
 from fvk_dolfinx.material import Material

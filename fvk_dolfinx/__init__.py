@@ -4,6 +4,8 @@ from importlib.metadata import PackageNotFoundError, version
 
 from fvk_dolfinx import compat  # noqa: F401  (first: refuses an unsupported DOLFINx at once)
 from fvk_dolfinx.adaptivity import adapt, refine_geometry
+from fvk_dolfinx.analysis.forces import defect_forces
+from fvk_dolfinx.analysis.relaxation import relax_defects
 from fvk_dolfinx.defects import (
     BendingGrowth,
     DisclinationDensity,
@@ -20,7 +22,6 @@ from fvk_dolfinx.defects import (
     core_refinement,
 )
 from fvk_dolfinx.equilibria import deflated_continuation, find_stable_state
-from fvk_dolfinx.forces import defect_forces, relax_defects
 from fvk_dolfinx.geometry import (
     Circle,
     Geometry,

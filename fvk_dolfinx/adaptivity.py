@@ -68,7 +68,8 @@ from dolfinx import fem
 
 from fvk_dolfinx import compat, energy
 from fvk_dolfinx.geometry import Geometry, _make_geometry
-from fvk_dolfinx.point_sources import PointSource, _global_counts, _owned_cells_containing
+from fvk_dolfinx.point_sources import PointSource, owned_cells_containing_exactly
+from fvk_dolfinx.utils import points_found
 
 __all__ = ["AdaptStep", "INDICATORS", "adapt", "circle_projection",
            "dorfler_mark", "dual_solution", "indicator", "refine_case", "refine_geometry",
@@ -145,7 +146,7 @@ def _point_terms(plate, eta2: np.ndarray, h: np.ndarray) -> None:
     stiffness = {0: plate.material.D, 1: 1.0 / plate.material.E}
     for source in plate.point_sources:
         field_index = source.V.component()[0]
-        cells = _owned_cells_containing(plate.mesh, source.points)
+        cells = owned_cells_containing_exactly(plate.mesh, source.points)
         for c, point_cells in zip(source.values, cells):
             for cell in point_cells:
                 eta2[cell] += h[cell] ** 2 / stiffness[field_index] * c**2
@@ -268,8 +269,8 @@ def _goal_values(plate, state) -> tuple[np.ndarray, float]:
         values = _per_cell(plate, lambda v0: ufl.replace(residual, {v: weight * v0}))
         for source in plate.point_sources:
             index = source.V.component()[0]
-            cells = _owned_cells_containing(plate.mesh, source.points)
-            counts = _global_counts(plate.comm, cells)
+            cells = owned_cells_containing_exactly(plate.mesh, source.points)
+            counts = points_found(plate.comm, cells)
             for k, point_cells in enumerate(cells):
                 one = PointSource(rich.W.sub(index), source.points[k:k + 1],
                                   values=state.lam * source.values[k:k + 1],

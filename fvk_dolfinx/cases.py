@@ -78,6 +78,7 @@ import ufl
 from dolfinx import fem
 
 from fvk_dolfinx.adaptivity import INDICATORS
+from fvk_dolfinx.analysis.forces import defect_forces
 from fvk_dolfinx.equilibria import (  # the stable-state search and the modes live there
     STRATEGIES,
     _deflection_dofs,
@@ -1517,8 +1518,8 @@ def run_case(case: Case | str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD, *,
         raise SolveError(f"{case.name}: {e}", _newton_advice(case)) from e
     times["solve"] = time.perf_counter() - t
     numbers = state_summary(state, case.output["probe_radius"])
-    try:  # configurational forces -dPi/dx_o on the point defects (issue 11, fvk_dolfinx.forces)
-        numbers["defect_forces"] = state.defect_forces()
+    try:  # configurational forces -dPi/dx_o on the point defects (issue 11)
+        numbers["defect_forces"] = defect_forces(state)
     except (ValueError, NotImplementedError) as e:  # raised on every rank alike
         numbers["defect_forces"] = f"not computed: {e}"
     diameter = _mesh_diameter(plate.mesh)

@@ -16,6 +16,8 @@ Changes from 0.9 to 0.10/0.11 handled here:
 * ``FiniteElement.interpolation_points`` is a property (0.9: a method).
 * ``FunctionSpace.collapse`` maps dofs by a list of arrays, one per cell type (0.9: a flat
   list of ints); silently wrong as an index, so it is unified here.
+* ``Geometry.cmap`` and ``Geometry.dofmap`` are deprecated in 0.11 for ``cmaps[0]`` and
+  ``dofmaps[0]`` (one per cell type); :func:`coordinate_map` and :func:`geometry_dofmap`.
 
 And one 0.9 defect: ``mesh.entities_to_geometry`` with an empty entity list (a rank holding no
 boundary facet, say) divides by zero and kills the process with SIGFPE; guarded here for every
@@ -150,7 +152,7 @@ def entities_to_geometry(msh, dim: int, entities, permute: bool = False) -> np.n
     """
     entities = np.asarray(entities, dtype=np.int32)
     if len(entities) == 0:
-        nodes = len(msh.geometry.cmap.create_dof_layout().entity_closure_dofs(dim, 0))
+        nodes = len(coordinate_map(msh).create_dof_layout().entity_closure_dofs(dim, 0))
         return np.zeros((0, nodes), dtype=np.int32)
     return dolfinx.mesh.entities_to_geometry(msh, dim, entities, permute)
 
@@ -172,3 +174,31 @@ def collapse(space):
     if dofs.ndim == 2:  # 0.11: one row per cell type
         (dofs,) = dofs
     return V, dofs
+
+
+def coordinate_map(msh):
+    """The mesh's coordinate element (its one cell type's): ``geometry.cmaps[0]`` from 0.11,
+    ``geometry.cmap`` before (deprecated in 0.11)."""
+    if DOLFINX_VERSION >= (0, 11):
+        return msh.geometry.cmaps[0]
+    return msh.geometry.cmap
+
+
+def coordinate_element_degree(msh) -> int:
+    """The polynomial degree of the mesh's coordinate map (1: straight cells, 2: curved)."""
+    return int(coordinate_map(msh).degree)
+
+
+def geometry_dofmap(msh) -> np.ndarray:
+    """The geometry nodes of every local cell, (cells, nodes per cell): ``geometry.dofmaps[0]``
+    from 0.11, ``geometry.dofmap`` before (deprecated in 0.11). Ghost cells included."""
+    if DOLFINX_VERSION >= (0, 11):
+        return msh.geometry.dofmaps[0]
+    return msh.geometry.dofmap
+
+
+def pull_back(msh, points, cell_nodes) -> np.ndarray:
+    """Reference coordinates (n, tdim) of physical points (n, gdim) in the cell whose node
+    coordinates are ``cell_nodes`` (nodes, gdim); Newton on the map for curved cells."""
+    return coordinate_map(msh).pull_back(np.ascontiguousarray(points, dtype=np.float64),
+                                         np.ascontiguousarray(cell_nodes, dtype=np.float64))

@@ -1,4 +1,5 @@
-"""Defects and metric anomalies, named in the paper's terms (SPEC §4).
+"""Defects and metric anomalies, named in the paper's terms (docs/theory.md, "How each defect
+enters").
 
 Each source is a small dataclass (frozen, except the sites of point defects). A
 :class:`~fvk_dolfinx.plate.FvKPlate` asks it for its contribution through four optional
@@ -111,6 +112,11 @@ def _field(value, plate):
     return value
 
 
+def _airy_source_energy(plate, source, region):
+    """``-lam int source Phi`` over a region: a source of the compatibility equation."""
+    return -plate.strength * _field(source, plate) * plate.airy * plate.dx(region)
+
+
 # --- finite cores ---------------------------------------------------------------------------
 # The kernel must be sampled well: quadrature of degree 2 k + CORE_QUADRATURE_EXTRA on cells no
 # larger than r_c / CORE_CELLS_PER_RADIUS near the site (docs/derivations/cores.md, measured).
@@ -183,7 +189,7 @@ def core_resolution(plate, site: np.ndarray, core_radius: float) -> float:
     msh = plate.mesh
     tdim = msh.topology.dim
     cells = np.arange(msh.topology.index_map(tdim).size_local, dtype=np.int32)
-    diam = dolfinx.cpp.mesh.h(msh._cpp_object, tdim, cells)
+    diam = msh.h(tdim, cells)
     mid = dolfinx.mesh.compute_midpoints(msh, tdim, cells)
     dist = np.hypot(mid[:, 0] - site[0], mid[:, 1] - site[1])
     near = dist < 2.0 * core_radius + diam
@@ -323,8 +329,8 @@ class WedgeDisclination(_CoredPoint):
 class DisclinationDensity(Defect):
     """A continuous wedge-disclination density ``Theta`` (number, UFL expression or callable).
 
-    Energy term ``-int Theta Phi`` (Firstvk-discl); screened exactly by a stretching growth
-    with ``Lap Q = -Theta``.
+    Energy term ``-int Theta Phi`` (the paper's first FvK equation with disclinations);
+    screened exactly by a stretching growth with ``Lap Q = -Theta``.
 
     Args:
         density: ``Theta`` [1/l^2], the same sign convention as :class:`WedgeDisclination`.
@@ -335,7 +341,7 @@ class DisclinationDensity(Defect):
     region: str | None = None
 
     def energy(self, plate):
-        return -plate.strength * _field(self.density, plate) * plate.airy * plate.dx(self.region)
+        return _airy_source_energy(plate, self.density, self.region)
 
 
 @dataclass(eq=True)
@@ -393,7 +399,7 @@ class FoldLine(Defect):
 
     Crossing the curve along its normal m, ``d_m w`` jumps by ``slope_jump`` (> 0: a valley,
     < 0: a ridge, seen from +z). The CIP facet terms on the curve use ``[[d_n w]] - k`` with
-    ``k = -slope_jump`` (SPEC §4).
+    ``k = -slope_jump`` (docs/theory.md, "How each defect enters").
 
     Args:
         curve: The name of an interior curve of the geometry (the mesh has facets on it).
@@ -480,14 +486,15 @@ class StretchingGrowth(Defect):
     region: str | None = None
 
     def energy(self, plate):
-        return -plate.strength * _field(self.laplacian, plate) * plate.airy * plate.dx(self.region)
+        return _airy_source_energy(plate, self.laplacian, self.region)
 
 
 @dataclass(frozen=True)
 class BendingGrowth(Defect):
     """Isotropic bending growth ``Lambda_p = -P I`` given by ``Lap P``.
 
-    Energy term ``+D (1 + nu) int Lap P w`` (Secvk-discl: ``-D(1+nu) Lap P`` on the right).
+    Energy term ``+D (1 + nu) int Lap P w`` (the paper's second FvK equation with
+    disclinations: ``-D(1+nu) Lap P`` on the right).
 
     Args:
         laplacian: ``Lap P`` [1/l^2] (number, UFL expression or callable of x): a transverse
@@ -508,8 +515,8 @@ class BendingGrowth(Defect):
 class PlasticDensities(Defect):
     """General continuous sources: ``lambda_p`` (first equation) and ``Omega_p`` (second).
 
-    Energy terms ``-int lambda_p Phi + D int Omega_p w`` (SPEC §2). Numbers, UFL expressions
-    or callables of x.
+    Energy terms ``-int lambda_p Phi + D int Omega_p w`` (docs/theory.md, "The functional").
+    Numbers, UFL expressions or callables of x.
 
     Args:
         lambda_p: The source of the compatibility equation [1/l^2] (its right side is
@@ -567,7 +574,8 @@ class ScrewDislocation(Defect):
 class TwistDisclination(Defect):
     """Twist disclination density ``vartheta`` (a number, UFL expression or callable of x).
 
-    ``Lap psi = 2 vartheta`` and the energy term ``-<vartheta^2, Phi>`` (Firstvk-discl).
+    ``Lap psi = 2 vartheta`` and the energy term ``-<vartheta^2, Phi>`` (the paper's first FvK
+    equation with disclinations).
 
     Args:
         density: ``vartheta`` [1/l] (number, UFL expression or callable of x).

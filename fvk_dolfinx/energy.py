@@ -1,4 +1,4 @@
-"""The Föppl–von Kármán energy as small UFL functions (SPEC §1–§2).
+"""The Föppl–von Kármán energy as small UFL functions (docs/theory.md, "The functional").
 
 Everything here is pure: it takes UFL operands and returns UFL. The mixed functional
 
@@ -10,6 +10,21 @@ is assembled from these pieces in :mod:`fvk_dolfinx.plate`; residual and Jacobia
 """
 
 import ufl
+
+__all__ = [
+    "airy_stress",
+    "bending_moments",
+    "bracket",
+    "cip_energy",
+    "cofactor",
+    "coupling_energy",
+    "fold_energy",
+    "gaussian_curvature",
+    "hessian",
+    "membrane_compliance",
+    "normal_normal",
+    "slope_jump",
+]
 
 
 def hessian(f):
@@ -61,7 +76,9 @@ def slope_jump(f, n):
 
 
 def cip_energy(f, operator, stiffness, beta, dx, dS, ds=None, h=None):
-    """C0 interior penalty energy ``1/2 a(f, f)`` of a fourth-order operator (SPEC §2).
+    """C0 interior penalty energy ``1/2 a(f, f)`` of a fourth-order operator.
+
+    The energy (docs/theory.md, "The discretisation") is
 
         1/2 sum_K int M(f):Hess f - sum_F int {M_nn} [[d_n f]] + 1/2 beta s/h_F int [[d_n f]]^2
 
@@ -94,7 +111,8 @@ def cip_energy(f, operator, stiffness, beta, dx, dS, ds=None, h=None):
 
 
 def fold_energy(deflection, operator, stiffness, beta, kink, dS_line, h=None):
-    """Prescribed slope jump ``[[d_n w]] = kink`` on a curve (SPEC §4, fold line).
+    """Prescribed slope jump ``[[d_n w]] = kink`` on a curve (a fold line; docs/theory.md,
+    "How each defect enters").
 
     Replacing ``[[d_n w]]`` by ``[[d_n w]] - kink`` in the facet terms of :func:`cip_energy`
     on the curve adds ``kink int_L ({M_nn} - beta D/h [[d_n w]] + beta D/(2h) kink) dS``; the

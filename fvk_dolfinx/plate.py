@@ -1,24 +1,22 @@
-"""The Föppl–von Kármán plate problem: the mixed functional Pi(w, Phi), its derivatives, the
-boundary conditions and the point sources, on a tagged geometry (SPEC §1–§5).
+"""The Föppl–von Kármán plate problem: the mixed functional Pi(w, Phi), its derivatives and
+the point sources, on a tagged geometry (docs/theory.md, "The functional" and "The
+discretisation").
 
 :class:`FvKPlate` writes Pi once (CIP bending and membrane parts, the coupling and every
 source), takes the residual ``F = dPi/du`` and the Jacobian with ``ufl.derivative``, and offers
 the operations a Newton or continuation solver needs: ``residual``, ``jacobian``, ``dF_dlam``,
 ``functionals`` and ``stability`` on PETSc vectors, at a strength parameter ``lam`` that scales
-every source at once.
+every source at once. How the plate is held (edges, pins, rigid modes) is
+:mod:`fvk_dolfinx.supports`; its state files are :mod:`fvk_dolfinx.checkpoint`.
 """
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
-import json
-import os
 import warnings
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
-from mpi4py import MPI
 from petsc4py import PETSc
 
 import basix.ufl
@@ -34,32 +32,29 @@ from dolfinx.fem.petsc import (
     set_bc,
 )
 
-from fvk_dolfinx import compat, energy
+from fvk_dolfinx import compat, energy, supports
+from fvk_dolfinx.checkpoint import Checkpoint
 from fvk_dolfinx.defects import Defect, FoldLine
 from fvk_dolfinx.material import Material
+from fvk_dolfinx.newton import DEFAULT_SNES_OPTIONS, NewtonError, newton_solve, workspace
 from fvk_dolfinx.point_sources import PointSource
+from fvk_dolfinx.solvers import la
+from fvk_dolfinx.state import FvKState
+from fvk_dolfinx.supports import EDGE_KINDS
+from fvk_dolfinx.utils import global_max, global_sum
 
-EDGE_KINDS = ("free", "clamped", "simply_supported")
+__all__ = [
+    "COUPLING_FACET_SIGN",
+    "EDGE_KINDS",
+    "FIELDS",
+    "FvKPlate",
+    "Measures",
+    "SolveWarning",
+    "cell_size",
+]
+
 FIELDS = {"deflection": 0, "airy": 1}
-_ON_FIELD = {"deflection": "on the deflection w", "airy": "on the Airy function Phi"}
 COUPLING_FACET_SIGN = -1.0  # see energy.coupling_energy
-# J is symmetric (a Hessian): MUMPS LDL^T (Cholesky, symmetric indefinite) factors it in about
-# 0.4 x the time of LU (docs/PERFORMANCE.md), and with null-pivot detection (ICNTL 24) and the
-# root node without ScaLAPACK (ICNTL 13) the same factor gives the inertia for the stability
-# count (SPEC §5), so Newton's factorisation and the stability count share one KSP.
-DEFAULT_LINEAR_SOLVER = {
-    "ksp_type": "preonly",
-    "pc_type": "cholesky",
-    "pc_factor_mat_solver_type": "mumps",
-    "mat_mumps_icntl_24": 1,
-    "mat_mumps_icntl_13": 1,
-}
-INERTIA_OPTIONS = DEFAULT_LINEAR_SOLVER
-
-
-def _gives_inertia(options: dict) -> bool:
-    """Whether a KSP with these options factors by MUMPS LDL^T with a reliable inertia."""
-    return all(str(options.get(k, "")) == str(v) for k, v in INERTIA_OPTIONS.items())
 
 
 class Measures(NamedTuple):
@@ -81,10 +76,6 @@ def _finite_strength(value) -> float:
     return value
 
 
-def _global_sum(comm, value):
-    return comm.allreduce(value, op=MPI.SUM)
-
-
 def _parameter_derivative(form: ufl.Form, variable) -> ufl.Form | None:
     """d(form)/d(variable) for a form whose integrands contain the ufl.variable ``variable``."""
     integrals = [ig.reconstruct(integrand=ufl.diff(ig.integrand(), variable))
@@ -92,14 +83,25 @@ def _parameter_derivative(form: ufl.Form, variable) -> ufl.Form | None:
     return ufl.Form(integrals) if integrals else None
 
 
-def _point_segment_distances(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
-    """Distances (n_points, n_segments) from 2D points to segments (n, 2, 2)."""
-    a, b = segments[:, 0], segments[:, 1]
-    ab = b - a
-    rel = points[:, None, :] - a[None, :, :]
-    t = np.clip(np.einsum("psk,sk->ps", rel, ab) / np.maximum(np.einsum("sk,sk->s", ab, ab),
-                                                              1e-300), 0.0, 1.0)
-    return np.linalg.norm(rel - t[..., None] * ab[None, :, :], axis=2)
+def _check_arguments(geometry, material, defects, degree, beta) -> float:
+    """Refuse arguments FvKPlate cannot use; the penalty beta (its default ``2 degree^2``)."""
+    if not isinstance(material, Material):
+        raise TypeError(f"material must be a fvk_dolfinx.Material, not {type(material)}")
+    if int(degree) != degree or degree < 2:
+        raise ValueError(f"degree = {degree!r} is not allowed; C0 interior penalty needs "
+                         "Lagrange degree >= 2")
+    beta = 2.0 * degree**2 if beta is None else beta
+    if not beta > 0:
+        raise ValueError(f"beta = {beta!r} is not allowed; the penalty must be > 0")
+    for d in defects:
+        if not isinstance(d, Defect):
+            raise TypeError(f"unknown defect {d!r}: use the classes of fvk_dolfinx.defects")
+    order = compat.coordinate_element_degree(geometry.mesh)
+    if order not in (1, 2):
+        raise ValueError(f"a mesh of geometric order {order} is not supported: the point "
+                         "sources pull back through triangles of order 1 or 2; build with "
+                         "order=1 or order=2")
+    return beta
 
 
 def cell_size(mesh: dolfinx.mesh.Mesh) -> fem.Function:
@@ -110,33 +112,12 @@ def cell_size(mesh: dolfinx.mesh.Mesh) -> fem.Function:
     first three geometry nodes of each cell.
     """
     DG0 = fem.functionspace(mesh, ("DG", 0))
-    x = mesh.geometry.x[mesh.geometry.dofmap[:, :3], :2]  # (cells, 3, 2), ghosts included
+    x = mesh.geometry.x[compat.geometry_dofmap(mesh)[:, :3], :2]  # (cells, 3, 2), with ghosts
     sides = np.linalg.norm(x - np.roll(x, 1, axis=1), axis=2)
     h = fem.Function(DG0, name="cell_size")
     cells = np.arange(len(x), dtype=np.int32)
     h.x.array[DG0.dofmap.list[cells, 0]] = sides.max(axis=1)
     return h
-
-
-class _MeshOnly:
-    """A geometry made from a bare dolfinx mesh: one boundary edge named "boundary"."""
-
-    def __init__(self, mesh: dolfinx.mesh.Mesh):
-        self.mesh = mesh
-        tdim = mesh.topology.dim
-        mesh.topology.create_connectivity(tdim - 1, tdim)
-        facets = dolfinx.mesh.exterior_facet_indices(mesh.topology)
-        self.facet_tags = dolfinx.mesh.meshtags(
-            mesh, tdim - 1, facets, np.full(len(facets), 1, dtype=np.int32))
-        self.cell_tags = None
-        self.edges = {"boundary": 1}
-        self.curves: dict[str, int] = {}
-        self.regions: dict[str, int] = {}
-        self.points: dict[str, np.ndarray] = {}
-
-
-def _names(kind: str, table: dict) -> str:
-    return ", ".join(sorted(table)) or f"(the geometry has no {kind})"
 
 
 class FvKPlate:
@@ -191,22 +172,8 @@ class FvKPlate:
         options_prefix: str = "fvk_",
     ):
         if isinstance(geometry, dolfinx.mesh.Mesh):
-            geometry = _MeshOnly(geometry)
-        if not isinstance(material, Material):
-            raise TypeError(f"material must be a fvk_dolfinx.Material, not {type(material)}")
-        if int(degree) != degree or degree < 2:
-            raise ValueError(f"degree = {degree!r} is not allowed; C0 interior penalty needs "
-                             "Lagrange degree >= 2")
-        beta = 2.0 * degree**2 if beta is None else beta
-        if not beta > 0:
-            raise ValueError(f"beta = {beta!r} is not allowed; the penalty must be > 0")
-        for d in defects:
-            if not isinstance(d, Defect):
-                raise TypeError(f"unknown defect {d!r}: use the classes of fvk_dolfinx.defects")
-        if geometry.mesh.geometry.cmap.degree not in (1, 2):
-            raise ValueError(f"a mesh of geometric order {geometry.mesh.geometry.cmap.degree} "
-                             "is not supported: the point sources pull back through "
-                             "triangles of order 1 or 2; build with order=1 or order=2")
+            geometry = supports.MeshGeometry(geometry)
+        beta = _check_arguments(geometry, material, defects, degree, beta)
         self.geometry = geometry
         self.mesh = geometry.mesh
         self.comm = self.mesh.comm
@@ -215,8 +182,8 @@ class FvKPlate:
         self.degree = int(degree)
         self.beta = float(beta)
         self.options_prefix = options_prefix
-        self.petsc_options = DEFAULT_LINEAR_SOLVER | dict(petsc_options or {})
-        self.edge_kinds = self._check_edges(edges or {})
+        self.petsc_options = la.MUMPS_LDLT | dict(petsc_options or {})
+        self.edge_kinds = supports.check_edges(geometry, edges or {})
         self.pins = tuple(pins)  # kept: a plate of another degree is built alike (adaptivity)
 
         msh = self.mesh
@@ -224,8 +191,8 @@ class FvKPlate:
         self.W = fem.functionspace(msh, basix.ufl.mixed_element([element, element]))
         self.V = [compat.collapse(self.W.sub(i)) for i in range(2)]  # (space, dofs in W) per field
         # Two Functions: ``u`` is the plate's current state (what the next solve starts from,
-        # changed only by a solve or by the user); the forms are compiled on ``_at``, the
-        # evaluation point every operation loads its (x, lam) into, so that evaluating
+        # changed only by a solve or by the user); the forms are compiled on
+        # ``evaluation_point``, which every operation loads its (x, lam) into, so that evaluating
         # anything (a residual, an energy, a state's stability) never changes ``u`` or ``lam``.
         self.u = fem.Function(self.W, name="state")
         self.evaluation_point = fem.Function(self.W, name="evaluation_point")
@@ -249,8 +216,10 @@ class FvKPlate:
         self._newton = None  # fvk_dolfinx.newton.NewtonWorkspace, made at the first solve
         self._inertia_ksp = None  # only for linear solvers that give no inertia
         self._weights = None  # residual weights of Newton's stopping test (residual_weights)
-        self._check_point_terms()
-        self.bcs, self.n_free_airy = self._boundary_conditions(pins)
+        self._chords = None  # boundary_chords, computed at the first call
+        self._checkpoint = Checkpoint(self)
+        supports.check_point_terms(self)
+        self.bcs, self.n_free_airy = supports.boundary_conditions(self, pins)
         self.psi = self._solve_psi()
         self._build_forms()
         self.point_sources = self._build_point_sources()
@@ -293,7 +262,7 @@ class FvKPlate:
         if isinstance(site, str):
             if site not in self.geometry.points:
                 raise ValueError(f"unknown defect site {site!r}; the geometry's points are: "
-                                 f"{_names('points', self.geometry.points)}")
+                                 f"{supports.known_names('points', self.geometry.points)}")
             return np.asarray(self.geometry.points[site], dtype=float)
         xy = np.asarray(site, dtype=float).ravel()
         if xy.shape not in ((2,), (3,)) or not np.all(np.isfinite(xy)):
@@ -306,22 +275,25 @@ class FvKPlate:
             return self._dx_src
         if region not in self.geometry.regions:
             raise ValueError(f"unknown region {region!r}; the geometry's regions are: "
-                             f"{_names('regions', self.geometry.regions)}")
+                             f"{supports.known_names('regions', self.geometry.regions)}")
         return self._dx_src(self.geometry.regions[region])
 
     def curve_measure(self, curve: str):
+        """The interior-facet measure of a named interior curve (fold and dislocation lines)."""
         if curve in self.geometry.edges:
             raise ValueError(f"curve {curve!r} is a boundary edge; fold lines must be interior "
                              "curves of the geometry")
         if curve not in self.geometry.curves:
             raise ValueError(f"unknown curve {curve!r}; the geometry's tagged curves are: "
-                             f"{_names('curves', self.geometry.curves)}")
+                             f"{supports.known_names('curves', self.geometry.curves)}")
         return self.measures.dS(self.geometry.curves[curve])
 
     def bending_moments(self, w):
+        """``M(w)`` with this plate's D and nu (UFL)."""
         return energy.bending_moments(w, self.D, self.nu)
 
     def membrane_compliance(self, phi):
+        """``N(Phi)`` with this plate's E and nu (UFL)."""
         return energy.membrane_compliance(phi, self.E, self.nu)
 
     def fold_energy(self, curve: str, kink):
@@ -329,76 +301,17 @@ class FvKPlate:
         return energy.fold_energy(self.deflection, self.bending_moments, self.D,
                                   self._beta, kink, self.curve_measure(curve), self.cell_size)
 
-    # --- set-up -----------------------------------------------------------------------------
-    def _check_edges(self, edges: dict[str, str]) -> dict[str, str]:
-        known = self.geometry.edges
-        for name, kind in edges.items():
-            if name not in known:
-                raise ValueError(f"unknown edge {name!r}; the geometry's edges are: "
-                                 f"{_names('edges', known)}")
-            if kind not in EDGE_KINDS:
-                raise ValueError(f"edge {name!r}: unknown condition {kind!r}; allowed: "
-                                 f"{', '.join(EDGE_KINDS)}")
-        return {name: edges.get(name, "free") for name in known}
-
-    def _edge_facets(self, kinds: Sequence[str]) -> np.ndarray:
-        tags = [self.geometry.edges[n] for n, k in self.edge_kinds.items() if k in kinds]
-        ft = self.geometry.facet_tags
-        return ft.indices[np.isin(ft.values, tags)].astype(np.int32)
-
+    # --- the boundary (fvk_dolfinx.supports) ----------------------------------------------
     def edge_tags(self, kinds: Sequence[str]) -> tuple[int, ...]:
-        return tuple(self.geometry.edges[n] for n, k in self.edge_kinds.items() if k in kinds)
-
-    def _boundary_segments(self) -> tuple[np.ndarray, np.ndarray]:
-        """This rank's exterior facets as segments (n, 2, 2) and their facet tags (-1: none)."""
-        msh = self.mesh
-        fdim = msh.topology.dim - 1
-        msh.topology.create_connectivity(fdim, fdim + 1)
-        facets = dolfinx.mesh.exterior_facet_indices(msh.topology)
-        ft = self.geometry.facet_tags
-        imap = msh.topology.index_map(fdim)
-        tag_of = np.full(imap.size_local + imap.num_ghosts, -1, dtype=np.int64)
-        tag_of[ft.indices] = ft.values
-        return self._segments_of(facets), tag_of[facets]
+        """The facet tags of the edges of the given kinds (e.g. ``("clamped",)``)."""
+        return supports.edge_tags(self.geometry, self.edge_kinds, kinds)
 
     def boundary_chords(self) -> tuple[np.ndarray, np.ndarray]:
-        """The whole boundary (every rank's facets, once) as segments (n, 2, 2), and for each
-        the distance within which a point outside it still counts as on the true boundary.
-
-        That distance is the chord's sagitta on a curved boundary: the facet of length l between
-        boundary vertices where the boundary turns by theta is a chord of a circle of radius
-        about l/theta, l theta / 8 away from it at its middle; used with a factor 1.5 for uneven
-        facets. Turns above 30 degrees are corners of the true domain (no tolerance), and
-        straight edges get 1e-10 x the plate size (round-off). Collective; cached.
-        """
-        if getattr(self, "_chords", None) is None:
-            local, _ = self._boundary_segments()
-            segs = np.concatenate(self.comm.allgather(local)).reshape(-1, 2, 2)
-            size = self._box()[1]
-            key = np.round(segs / (1e-9 * size)).astype(np.int64).reshape(-1, 2, 2)
-            # unique segments (a facet may be known to two ranks), endpoints in sorted order
-            flip = (key[:, 0, 0] > key[:, 1, 0]) | ((key[:, 0, 0] == key[:, 1, 0])
-                                                   & (key[:, 0, 1] > key[:, 1, 1]))
-            key[flip] = key[flip][:, ::-1]
-            segs[flip] = segs[flip][:, ::-1]
-            _, first = np.unique(key.reshape(-1, 4), axis=0, return_index=True)
-            segs, key = segs[first], key[first]
-            vertices, index = np.unique(key.reshape(-1, 2), axis=0, return_inverse=True)
-            index = index.reshape(-1, 2)
-            # turning angle at each vertex from its (two) facets
-            far = {}
-            for f, (a, b) in enumerate(index):
-                far.setdefault(a, []).append(segs[f, 1] - segs[f, 0])
-                far.setdefault(b, []).append(segs[f, 0] - segs[f, 1])
-            turn = np.zeros(len(vertices))
-            for v, d in far.items():
-                if len(d) == 2:
-                    c = d[0] @ d[1] / (np.linalg.norm(d[0]) * np.linalg.norm(d[1]))
-                    turn[v] = np.pi - np.arccos(np.clip(c, -1.0, 1.0))
-            turn[turn > np.pi / 6] = 0.0
-            length = np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1)
-            tol = 1.5 * length * turn[index].max(axis=1) / 8.0
-            self._chords = (segs, np.maximum(tol, 1e-10 * size))
+        """The whole boundary as segments (n, 2, 2), and for each the distance within which a
+        point outside it still counts as on the true boundary (the chord's sagitta on a curved
+        boundary); see :func:`fvk_dolfinx.supports.boundary_chords`. Collective; cached."""
+        if self._chords is None:
+            self._chords = supports.boundary_chords(self.mesh)
         return self._chords
 
     def curve_vertices(self, name: str) -> np.ndarray:
@@ -407,243 +320,9 @@ class FvKPlate:
         A closed curve starts and ends at the same vertex. Raises ValueError for an unknown
         name or a curve that branches.
         """
-        tags = {**self.geometry.curves, **self.geometry.edges}
-        if name not in tags:
-            raise ValueError(f"unknown curve {name!r}; the geometry's curves and edges are: "
-                             f"{_names('curves or edges', tags)}")
-        ft = self.geometry.facet_tags
-        local = self._segments_of(ft.indices[ft.values == tags[name]].astype(np.int32))
-        segs = np.concatenate(self.comm.allgather(local)).reshape(-1, 2, 2)
-        if len(segs) == 0:
-            raise ValueError(f"curve {name!r} has no facets in the mesh")
-        key = np.round(segs / (1e-9 * self._box()[1])).astype(np.int64)
-        vertices, index = np.unique(key.reshape(-1, 2), axis=0, return_inverse=True)
-        coords = np.zeros((len(vertices), 2))
-        coords[index] = segs.reshape(-1, 2)
-        edges = {tuple(sorted(e)) for e in index.reshape(-1, 2).tolist()}
-        links: dict[int, list[int]] = {}
-        for a, b in edges:
-            links.setdefault(a, []).append(b)
-            links.setdefault(b, []).append(a)
-        if any(len(v) > 2 for v in links.values()):
-            raise ValueError(f"curve {name!r} branches (a vertex with more than two facets); "
-                             "ask for its parts separately")
-        ends = [v for v, n in links.items() if len(n) == 1]
-        start = min(ends) if ends else min(links)
-        path, previous = [start], None
-        while True:
-            nxt = [v for v in links[path[-1]] if v != previous]
-            if not nxt or (not ends and nxt[0] == start and len(path) > 2):
-                break
-            previous = path[-1]
-            path.append(nxt[0])
-        if not ends:
-            path.append(start)
-        return coords[path]
+        return supports.curve_vertices(self.mesh, self.geometry, name)
 
-    def _on_curved_boundary(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Which points lie on a (curved) exterior facet of a cell owned here, and its tag.
-
-        The point is pulled back to the reference triangle of each owned cell whose bounding
-        box holds it (a point on a curved facet may lie outside the hull of the cell's nodes,
-        which the collision test uses); it is on the cell's local facet j (opposite vertex j)
-        if its barycentric coordinates are >= -tol and the j-th is <= tol, tol = 1e-9 x plate
-        size / cell size."""
-        msh, tdim = self.mesh, self.mesh.topology.dim
-        fdim = tdim - 1
-        msh.topology.create_connectivity(tdim, fdim)
-        cell_facets = msh.topology.connectivity(tdim, fdim)
-        exterior = np.zeros(msh.topology.index_map(fdim).size_local
-                            + msh.topology.index_map(fdim).num_ghosts, dtype=bool)
-        exterior[dolfinx.mesh.exterior_facet_indices(msh.topology)] = True
-        ft = self.geometry.facet_tags
-        tag_of = np.full(len(exterior), -1, dtype=np.int64)
-        tag_of[ft.indices] = ft.values
-        pts = np.zeros((len(points), 3))
-        pts[:, :2] = points
-        owned = np.arange(msh.topology.index_map(tdim).size_local, dtype=np.int32)
-        tree = dolfinx.geometry.bb_tree(msh, tdim, entities=owned)
-        cells = dolfinx.geometry.compute_collisions_points(tree, pts)
-        gdim, size = msh.geometry.dim, self._box()[1]
-        on, tag = np.zeros(len(points), dtype=bool), np.full(len(points), -1, dtype=np.int64)
-        for i in range(len(points)):
-            for c in cells.links(i):
-                x = msh.geometry.x[msh.geometry.dofmap[c], :gdim]
-                X = msh.geometry.cmap.pull_back(pts[i : i + 1, :gdim], x)[0]
-                bary = np.array([1.0 - X[0] - X[1], X[0], X[1]])
-                tol = 1e-9 * size / np.max(np.linalg.norm(x[:3, None] - x[None, :3], axis=2))
-                if np.min(bary) < -tol:
-                    continue
-                for j, f in enumerate(cell_facets.links(c)):
-                    if exterior[f] and bary[j] <= tol:
-                        on[i], tag[i] = True, tag_of[f]
-        return on, tag
-
-    def _check_point_terms(self) -> None:
-        """Refuse point sources on the boundary, or within round-off of it (issue 10).
-
-        Phi = 0 is imposed strongly on the whole boundary: a Dirac term on a boundary node lands
-        on a Dirichlet row and is overwritten, so the source silently vanishes (a flat, stress
-        free plate). Tolerance: 1e-9 x the plate's size from any boundary facet.
-        """
-        terms = [(d, t) for d in self.defects for t in d.point_terms(self)]
-        if not self.comm.allreduce(len(terms), op=MPI.MAX):
-            return
-        segments, tags = self._boundary_segments()
-        points = np.array([t.point[:2] for _, t in terms])
-        local = np.full(len(points), np.inf)
-        nearest = np.full(len(points), -1, dtype=np.int64)
-        if len(segments):
-            dist = _point_segment_distances(points, segments)
-            local, nearest = dist.min(axis=1), tags[dist.argmin(axis=1)]
-        if self.mesh.geometry.cmap.degree > 1:  # curved facets: their chords are not enough
-            on, tag = self._on_curved_boundary(points)
-            local, nearest = np.where(on, 0.0, local), np.where(on, tag, nearest)
-        gathered = self.comm.allgather((local, nearest))
-        distance = np.min([g[0] for g in gathered], axis=0)
-        owner = np.argmin([g[0] for g in gathered], axis=0)
-        edge_tag = np.array([gathered[r][1][i] for i, r in enumerate(owner)])
-        tol = 1e-9 * self._box()[1]
-        names = {tag: name for name, tag in self.geometry.edges.items()}
-        for (defect, term), d, tag in zip(terms, distance, edge_tag):
-            if d > tol:
-                continue
-            where = f"on edge {names[tag]!r}" if tag in names else "on the boundary"
-            site = getattr(defect, "site", None)
-            xy = f"({term.point[0]:.6g}, {term.point[1]:.6g})"
-            site = f"site {site!r} = {xy}" if isinstance(site, str) else f"site {xy}"
-            raise ValueError(
-                f"{type(defect).__name__} at {site} "
-                f"lies {where} (distance {d:.1e}, tolerance {tol:.1e} = 1e-9 x the plate "
-                f"size): a point source {_ON_FIELD[term.field]} there is refused, since the "
-                "Airy function is pinned on the boundary (Phi = 0 on its Dirichlet rows, and w "
-                "= 0 on supported edges): the source would be overwritten and the plate would "
-                "come out flat and stress free. Move the site inside the plate.")
-
-    def _boundary_conditions(self, pins):
-        msh = self.mesh
-        fdim = msh.topology.dim - 1
-        msh.topology.create_connectivity(fdim, fdim + 1)
-        exterior = dolfinx.mesh.exterior_facet_indices(msh.topology)
-        (V0, _), (V1, _) = self.V
-        airy_dofs = fem.locate_dofs_topological((self.W.sub(1), V1), fdim, exterior)
-        bcs = [fem.dirichletbc(fem.Function(V1), airy_dofs, self.W.sub(1))]
-        held = []  # the collapsed w dofs each condition on w fixes (for the rigid-mode check)
-
-        supported = self._edge_facets(("clamped", "simply_supported"))
-        if _global_sum(self.comm, len(supported)) > 0:
-            dofs = fem.locate_dofs_topological((self.W.sub(0), V0), fdim, supported)
-            bcs.append(fem.dirichletbc(fem.Function(V0), dofs, self.W.sub(0)))
-            held.append(dofs[1])
-
-        points = [self.site(p) for p in pins]
-        for p, xy in zip(pins, points):
-            dofs = fem.locate_dofs_geometrical(
-                (self.W.sub(0), V0),
-                lambda x, xy=xy: np.isclose(x[0], xy[0]) & np.isclose(x[1], xy[1]))
-            owned = np.count_nonzero(dofs[1] < V0.dofmap.index_map.size_local)
-            if _global_sum(self.comm, owned) == 0:
-                raise ValueError(f"pin {p!r} at {tuple(xy[:2])} is not a node of the mesh; pins "
-                                 "must sit on mesh vertices (use a geometry point)")
-            bcs.append(fem.dirichletbc(fem.Function(V0), dofs, self.W.sub(0)))
-            held.append(dofs[1])
-
-        self._check_rigid_modes(held, pins)
-
-        # Free Phi dofs: the Phi block of the Hessian is negative definite on them (SPEC §5).
-        imap = V1.dofmap.index_map
-        n_airy = imap.size_global
-        n_fixed = _global_sum(self.comm, int(np.count_nonzero(airy_dofs[1] < imap.size_local)))
-        return bcs, n_airy - n_fixed
-
-    def _check_rigid_modes(self, held: list[np.ndarray], pins) -> None:
-        """Refuse constraints of w that leave a rigid mode ``a + b x + c y`` free (issue 10).
-
-        The rows are every constraint w's Dirichlet conditions put on span{1, x, y}: its value
-        ``(1, x, y)`` at each constrained w dof (supported and clamped edges, pins) and, on
-        clamped facets, its normal slope ``(0, n_x, n_y)`` (the Nitsche ``d_n w = 0``). Their
-        Gram matrix is summed over all ranks; a null vector is a free mode.
-        """
-        centre, size = self._box()
-        V0 = self.V[0][0]
-        n_owned = V0.dofmap.index_map.size_local
-        coords = V0.tabulate_dof_coordinates()[:, :2]
-        rows = []
-        for dofs in held:
-            xy = (coords[dofs[dofs < n_owned]] - centre) / size
-            rows.append(np.column_stack((np.ones(len(xy)), xy)))
-        for a, b in self._segments_of(self._edge_facets(("clamped",))):
-            t = b - a
-            rows.append(np.array([[0.0, -t[1], t[0]]]) / np.linalg.norm(t))
-        rows = np.vstack(rows) if rows else np.zeros((0, 3))
-        gram = self.comm.allreduce(rows.T @ rows, op=MPI.SUM)
-        eigenvalues, vectors = np.linalg.eigh(gram)
-        free = vectors[:, eigenvalues <= 1e-12 * max(np.trace(gram), 1e-300)]
-        if free.shape[1] == 0:
-            return
-        kinds = {n: k for n, k in self.edge_kinds.items() if k != "free"}
-        held = ", ".join([f"{k.replace('_', ' ')} edge {n!r}" for n, k in kinds.items()]
-                         + ([f"pins {list(pins)!r}"] if len(pins) else [])) or "nothing"
-        raise ValueError(
-            f"w's constraints ({held}) leave rigid modes of w free: {self._free_modes(free)}; "
-            "Newton would converge to an arbitrary rigid motion. Pin at least three "
-            "non-collinear points in all (e.g. three corners; pins on a supported edge count), "
-            "or clamp an edge")
-
-    def _free_modes(self, free: np.ndarray) -> str:
-        """Words for the null space of the rigid-mode Gram matrix (columns a + b x' + c y')."""
-        if free.shape[1] == 3:
-            return "w is constrained nowhere (translation and the tilts about x and y)"
-        centre, size = self._box()
-        if free.shape[1] == 2:
-            # Only one point is held: it is where every free mode vanishes.
-            a = free.T
-            point = centre + size * np.linalg.lstsq(a[:, 1:], -a[:, 0], rcond=None)[0]
-            return (f"w is held at one point, ({point[0]:.6g}, {point[1]:.6g}), only: the tilts "
-                    "about two axes through it")
-        a, b, c = free[:, 0]
-        normal = np.array([b, c]) / np.hypot(b, c)
-        point = centre - size * a / np.hypot(b, c) * normal
-        direction = np.array([-normal[1], normal[0]])
-        direction *= np.sign(direction[np.argmax(np.abs(direction))])
-        point, direction = (np.where(np.abs(v) < 1e-12 * s, 0.0, v) + 0.0
-                            for v, s in ((point, size), (direction, 1.0)))
-        edges = self._edges_on_line(point, normal, size)
-        on = f" (the {', '.join(edges)} edge{'s' if len(edges) > 1 else ''})" if edges else ""
-        return (f"the rotation about the line through ({point[0]:.6g}, {point[1]:.6g}) along "
-                f"({direction[0]:.6g}, {direction[1]:.6g}){on}, on which every constraint lies")
-
-    def _edges_on_line(self, point, normal, size) -> list[str]:
-        """Names of the geometry's edges that lie on the line (point, normal)."""
-        ft = self.geometry.facet_tags
-        out = []
-        for name, tag in self.geometry.edges.items():
-            segments = self._segments_of(ft.indices[ft.values == tag].astype(np.int32))
-            gaps = [abs((x - point) @ normal) for seg in segments for x in seg]
-            far = self.comm.allreduce(max(gaps, default=0.0), op=MPI.MAX)
-            count = self.comm.allreduce(len(gaps), op=MPI.SUM)
-            if count and far <= 1e-9 * size:
-                out.append(name)
-        return out
-
-    def _segments_of(self, facets: np.ndarray) -> np.ndarray:
-        """The (local) facets as segments, shape (n, 2, 2)."""
-        fdim = self.mesh.topology.dim - 1
-        nodes = compat.entities_to_geometry(self.mesh, fdim, facets)[:, :2]  # vertices
-        return self.mesh.geometry.x[nodes][:, :, :2].reshape(-1, 2, 2)
-
-    def _box(self) -> tuple[np.ndarray, float]:
-        """Centre and diameter of the mesh's bounding box (global, cached)."""
-        if getattr(self, "_box_cache", None) is None:
-            x = self.mesh.geometry.x[:, :2]
-            # (numpy-array buffers: the pickle-based allreduce compares arrays with min/max)
-            lo = np.array(x.min(axis=0) if len(x) else np.full(2, np.inf))
-            hi = np.array(x.max(axis=0) if len(x) else np.full(2, -np.inf))
-            self.comm.Allreduce(MPI.IN_PLACE, lo, op=MPI.MIN)
-            self.comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)
-            self._box_cache = (0.5 * (lo + hi), float(np.linalg.norm(hi - lo)))
-        return self._box_cache
-
+    # --- set-up -----------------------------------------------------------------------------
     def _solve_psi(self):
         sources = [s for d in self.defects if (s := d.psi_source(self)) is not None]
         if not sources:
@@ -732,19 +411,10 @@ class FvKPlate:
         return sources
 
     def create_ksp(self, A: PETSc.Mat, suffix: str, options: dict | None = None) -> PETSc.KSP:
-        """A KSP on A under ``options_prefix + suffix`` with this plate's solver options."""
-        prefix = self.options_prefix + suffix
-        opts = PETSc.Options()
-        for key, value in (options if options is not None else self.petsc_options).items():
-            opts[prefix + key] = value
-        ksp = PETSc.KSP().create(self.comm)
-        ksp.setOptionsPrefix(prefix)
-        ksp.setOperators(A)
-        ksp.setFromOptions()
-        ksp.setUp()  # the factorisation reads its options (MUMPS ICNTL) here
-        for key in (options if options is not None else self.petsc_options):
-            opts.delValue(prefix + key)
-        return ksp
+        """A KSP on A (set up: factored) under ``options_prefix + suffix`` with this plate's
+        solver options, or ``options``."""
+        options = self.petsc_options if options is None else options
+        return la.create_ksp(self.comm, self.options_prefix + suffix, options, A)
 
     # --- the operations a Newton or continuation solver needs ---------------------------------
     def create_state(self) -> PETSc.Vec:
@@ -823,7 +493,7 @@ class FvKPlate:
                 dofs = np.asarray(dofs)
                 ra[dofs[dofs < n]] = weight
             cells = self.mesh.topology.index_map(self.mesh.topology.dim).size_global
-            area = _global_sum(self.comm, fem.assemble_scalar(fem.form(
+            area = global_sum(self.comm, fem.assemble_scalar(fem.form(
                 fem.Constant(self.mesh, PETSc.ScalarType(1.0)) * ufl.dx(domain=self.mesh))))
             h2 = area / cells
             for bc in self.bcs:
@@ -838,7 +508,7 @@ class FvKPlate:
         """Bending and stretching energies and Pi (global values) at (x, lam), by default at
         the plate's current state."""
         self.set_state(x, lam)
-        values = {k: _global_sum(self.comm, fem.assemble_scalar(f))
+        values = {k: global_sum(self.comm, fem.assemble_scalar(f))
                   for k, f in self._energy_forms.items()}
         points = sum(s.evaluate(self.evaluation_point) for s in self.point_sources)
         return {"bending": values["bending"], "stretching": values["stretching"],
@@ -851,8 +521,8 @@ class FvKPlate:
             dofs = self.V[index][1]
             n_owned = self.V[index][0].dofmap.index_map.size_local
             local = self.evaluation_point.x.array[dofs[:n_owned]]
-            out[f"max_abs_{name}"] = self.comm.allreduce(
-                float(np.max(np.abs(local))) if len(local) else 0.0, op=MPI.MAX)
+            out[f"max_abs_{name}"] = global_max(
+                self.comm, float(np.max(np.abs(local))) if len(local) else 0.0)
         w_dofs = self.V[0][1][: self.V[0][0].dofmap.index_map.size_local]
         out["signed_w_max"] = self.signed_extreme(self.evaluation_point.x.array[w_dofs])
         return out
@@ -866,21 +536,19 @@ class FvKPlate:
     def stability(self, x: PETSc.Vec | None = None, lam: float | None = None) -> int:
         """Number of unstable directions: #negative eigenvalues of J minus #free Phi dofs.
 
-        MUMPS LDL^T inertia (SPEC §5); 0 means stable. The matrix is Newton's, and so is the
-        factorisation (with the default linear solver): only the numeric factorisation is
-        redone, MUMPS's analysis is kept.
+        MUMPS LDL^T inertia (docs/theory.md, "Solving and stability"); 0 means stable. The
+        matrix is Newton's, and so is the factorisation (with the default linear solver): only
+        the numeric factorisation is redone, MUMPS's analysis is kept.
         """
-        from fvk_dolfinx.newton import DEFAULT_SNES_OPTIONS, workspace
-
         ws = workspace(self)
         self.jacobian(x, lam, ws.J)
         if ws.snes is None:
             ws.snes_for(self.options_prefix, DEFAULT_SNES_OPTIONS | dict(self.petsc_options))
-        if _gives_inertia(ws.settings):
+        if la.gives_inertia(ws.settings):
             ksp = ws.snes.getKSP()
         else:
-            if getattr(self, "_inertia_ksp", None) is None:
-                self._inertia_ksp = self.create_ksp(ws.J, "inertia_", INERTIA_OPTIONS)
+            if self._inertia_ksp is None:
+                self._inertia_ksp = self.create_ksp(ws.J, "inertia_", la.MUMPS_LDLT)
             ksp = self._inertia_ksp
         negative = self.inertia_of(ksp, ws.J)[0]
         return int(negative) - self.n_free_airy
@@ -888,9 +556,7 @@ class FvKPlate:
     @staticmethod
     def inertia_of(ksp: PETSc.KSP, J: PETSc.Mat) -> tuple[int, int, int]:
         """(negative, zero, positive) of J from a MUMPS LDL^T KSP (refactored numerically)."""
-        ksp.setOperators(J)
-        ksp.setUp()
-        return tuple(int(n) for n in ksp.getPC().getFactorMatrix().getInertia())
+        return la.inertia(ksp, J)
 
     def stability_from_inertia(self, negative: int, zero: int, positive: int) -> int:
         """The stability count from the inertia of this plate's J (for a solver that has it)."""
@@ -909,70 +575,19 @@ class FvKPlate:
             self._weights.destroy()
             self._weights = None
 
-    # --- checkpoints ----------------------------------------------------------------------
-    def _owned_dof_keys(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """For this rank's owned dofs of W: local index, field (0: w, 1: Phi), coordinates."""
-        if getattr(self, "_dof_keys", None) is None:
-            n = self.W.dofmap.index_map.size_local * self.W.dofmap.index_map_bs
-            index, field, xy = [], [], []
-            for k, (V, dofs) in enumerate(self.V):
-                dofs = np.asarray(dofs)
-                mine = dofs < n
-                index.append(dofs[mine])
-                field.append(np.full(np.count_nonzero(mine), k, dtype=np.int8))
-                xy.append(V.tabulate_dof_coordinates()[mine, :2])
-            self._dof_keys = tuple(np.concatenate(a) for a in (index, field, xy))
-        return self._dof_keys
-
+    # --- checkpoints (fvk_dolfinx.checkpoint) ---------------------------------------------
     def checkpoint_layout(self) -> dict:
         """What identifies this discretisation in a checkpoint (collective, cached): global
         vertex, cell and dof counts, the degree, and a hash of the sorted vertex coordinates
         (rounded to 1e-9 of the plate size). State files are written by dof coordinates, so
         they can be read with any number of ranks ("partition_independent")."""
-        if getattr(self, "_layout", None) is None:
-            msh, tdim = self.mesh, self.mesh.topology.dim
-            n_vertices = msh.topology.index_map(0).size_local
-            msh.topology.create_connectivity(0, tdim)
-            nodes = compat.entities_to_geometry(
-                msh, 0, np.arange(n_vertices, dtype=np.int32)).ravel()
-            grid = 1e-9 * self._box()[1]
-            key = np.round(msh.geometry.x[nodes, :2] / grid).astype(np.int64)
-            gathered = self.comm.gather(key, root=0)
-            digest = None
-            if self.comm.rank == 0:
-                allkeys = np.concatenate(gathered)
-                allkeys = allkeys[np.lexsort(allkeys.T[::-1])]
-                digest = hashlib.sha256(np.ascontiguousarray(allkeys).tobytes()).hexdigest()[:16]
-            self._layout = {
-                "vertices": msh.topology.index_map(0).size_global,
-                "cells": msh.topology.index_map(tdim).size_global,
-                "degree": self.degree,
-                "dofs": self.W.dofmap.index_map.size_global * self.W.dofmap.index_map_bs,
-                "mesh_hash": self.comm.bcast(digest, root=0),
-                "partition_independent": True,
-            }
-        return dict(self._layout)
+        return self._checkpoint.layout()
 
     def write_state(self, x: PETSc.Vec, lam: float, path: str) -> None:
         """Write (x, lam) atomically, keyed by dof coordinates (collective): the file can be
         read with any number of ranks (:meth:`read_state`). numpy ``.npz`` content. Rank 0
         writes (:func:`fvk_dolfinx.io.atomic_write`: a failure is raised on every rank)."""
-        from fvk_dolfinx.io import atomic_write
-
-        index, field, xy = self._owned_dof_keys()
-        layout = json.dumps(self.checkpoint_layout())  # collective: not under the rank test
-        parts = self.comm.gather((field, xy, x.array_r[index].copy()), root=0)
-
-        def write(tmp):
-            with open(tmp, "wb") as f:
-                np.savez(f, field=np.concatenate([p[0] for p in parts]),
-                         xy=np.concatenate([p[1] for p in parts]),
-                         values=np.concatenate([p[2] for p in parts]), lam=float(lam),
-                         layout=layout)
-                f.flush()
-                os.fsync(f.fileno())
-
-        atomic_write(self.comm, path, write, collective=False)
+        self._checkpoint.write(x, lam, path)
 
     def read_state(self, path: str) -> tuple[PETSc.Vec, float]:
         """Read a :meth:`write_state` file into a new state vector (any number of ranks).
@@ -980,31 +595,7 @@ class FvKPlate:
         Every owned dof takes the value written at its coordinates (the nearest written dof
         of its field, which must lie within 1e-9 of the plate size); raises ValueError if the
         file was written for another mesh or degree."""
-        from scipy.spatial import cKDTree
-
-        with np.load(path) as data:
-            field, xy, values = data["field"], data["xy"], data["values"]
-            lam, layout = float(data["lam"]), json.loads(str(data["layout"]))
-        mine = self.checkpoint_layout()
-        if any(layout.get(k) != mine[k] for k in ("vertices", "cells", "degree", "mesh_hash")):
-            raise ValueError(f"{path} was written for another mesh or degree ({layout}); this "
-                             f"plate: {mine}")
-        index, own_field, own_xy = self._owned_dof_keys()
-        x = self.create_state()
-        out = x.array_w
-        tol = 1e-9 * self._box()[1]
-        worst = 0.0
-        for k in (0, 1):
-            tree = cKDTree(xy[field == k])
-            dist, where = tree.query(own_xy[own_field == k])
-            out[index[own_field == k]] = values[field == k][where]
-            worst = max(worst, float(np.max(dist, initial=0.0)))
-        worst = self.comm.allreduce(worst, op=MPI.MAX)
-        if worst > tol:
-            raise ValueError(f"{path}: a dof of this plate is {worst:.2e} from every written "
-                             "dof; the file belongs to another mesh")
-        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        return x, lam
+        return self._checkpoint.read(path)
 
     # --- solving ------------------------------------------------------------------------------
     def solve(self, initial=None, *, perturbation=None, amplitude: float = 1e-2,
@@ -1032,9 +623,6 @@ class FvKPlate:
             ``plate.lam`` the strength of that guess: ``initial.lam`` for an FvKState, else
             unchanged.
         """
-        from fvk_dolfinx.newton import NewtonError, newton_solve
-        from fvk_dolfinx.state import FvKState
-
         start_lam = self.lam
         if initial is not None:
             source = initial.u if isinstance(initial, FvKState) else initial
@@ -1046,8 +634,7 @@ class FvKPlate:
         if perturbation is not None:
             bump = fem.Function(V0)
             bump.interpolate(perturbation)
-            peak = self.comm.allreduce(float(np.max(np.abs(bump.x.array), initial=0.0)),
-                                       op=MPI.MAX)
+            peak = global_max(self.comm, float(np.max(np.abs(bump.x.array), initial=0.0)))
             if peak == 0:
                 raise ValueError("the perturbation is zero on the mesh")
             start_w = self.u.x.array[w_dofs].copy()
@@ -1077,9 +664,8 @@ class FvKPlate:
         """Whether w is (numerically) the start's w again (collective)."""
         w = self.u.x.array[self.V[0][1]]
         n = self.V[0][0].dofmap.index_map.size_local
-        gap = self.comm.allreduce(float(np.max(np.abs(w[:n] - start_w[:n]), initial=0.0)),
-                                  op=MPI.MAX)
-        size = self.comm.allreduce(float(np.max(np.abs(start_w[:n]), initial=0.0)), op=MPI.MAX)
+        gap = global_max(self.comm, float(np.max(np.abs(w[:n] - start_w[:n]), initial=0.0)))
+        size = global_max(self.comm, float(np.max(np.abs(start_w[:n]), initial=0.0)))
         return gap <= 1e-6 * max(abs(amplitude), size)
 
     def _warn(self, message: str) -> None:

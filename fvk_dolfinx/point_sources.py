@@ -9,14 +9,14 @@ is added by hand to an assembled residual. :class:`PointSource` represents
 for v over the basis of a scalar Lagrange space V, which may be a subspace of a mixed space
 (``W.sub(1)``): the entries land in the parent space's dof numbering.
 
-How it is computed (see SPEC §4):
+How it is computed (docs/theory.md, "How each defect enters"):
 
 * Each point is located once, at construction, among the cells each rank OWNS (ghost cells are
   left out of the search so that no cell is seen by two ranks).
 * A point on an edge or a vertex lies in several cells; each contributes with weight
   ``1 / (global number of cells containing the point)``. Values are continuous, so this changes
   nothing for ``c_i``; gradients are multivalued there, and the rule gives their average over the
-  cells touching the point, as the SPEC asks. The contribution of every point is thus counted
+  cells touching the point. The contribution of every point is thus counted
   exactly once globally, however the cells are distributed over ranks.
 * The point is pulled back to the reference cell: exactly with the affine map of a
   straight-sided triangle, by Newton on the coordinate map of a curved (degree-2) one, whose
@@ -51,8 +51,9 @@ import numpy as np
 import numpy.typing as npt
 
 from fvk_dolfinx import compat
+from fvk_dolfinx.utils import owned_cells_containing, points_found
 
-__all__ = ["PointSource"]
+__all__ = ["PointSource", "owned_cells_containing_exactly"]
 
 _GDIM = 2  # plates: 2D triangle meshes
 
@@ -96,42 +97,35 @@ def _check_space(V: dolfinx.fem.FunctionSpace) -> None:
         raise NotImplementedError(
             f"PointSource needs a triangle mesh, got {mesh.topology.cell_type}"
         )
-    if mesh.geometry.cmap.degree not in (1, 2):
+    degree = compat.coordinate_element_degree(mesh)
+    if degree not in (1, 2):
         raise NotImplementedError(
             "PointSource pulls points back through triangles of geometric degree 1 or 2; "
-            f"this mesh has a degree-{mesh.geometry.cmap.degree} coordinate element"
+            f"this mesh has a degree-{degree} coordinate element"
         )
     if V.dofmap.bs != 1 or V.ufl_element().reference_value_size != 1:
         raise ValueError("PointSource needs a scalar (sub)space, e.g. W.sub(1) of a mixed space")
 
 
-def _owned_cells_containing(mesh: dolfinx.mesh.Mesh, points: np.ndarray) -> list[np.ndarray]:
-    """For each point, the owned (not ghost) local cells that contain it, on this rank."""
-    tdim = mesh.topology.dim
-    num_owned = mesh.topology.index_map(tdim).size_local
-    tree = dolfinx.geometry.bb_tree(mesh, tdim, entities=np.arange(num_owned, dtype=np.int32))
-    candidates = dolfinx.geometry.compute_collisions_points(tree, points)
-    colliding = dolfinx.geometry.compute_colliding_cells(mesh, candidates, points)
-    cells = [colliding.links(i) for i in range(points.shape[0])]
-    if mesh.geometry.cmap.degree == 1:
+def owned_cells_containing_exactly(mesh: dolfinx.mesh.Mesh, points) -> list[np.ndarray]:
+    """For each point ((n, 2) or (n, 3)), the owned (not ghost) local cells that contain it,
+    on this rank; on curved cells exactly (by pull-back), not by the hull of their nodes.
+
+    The global number of cells found per point is ``utils.points_found(comm, cells)``.
+    """
+    cells = owned_cells_containing(mesh, points)
+    if compat.coordinate_element_degree(mesh) == 1:
         return cells
     # dolfinx tests curved cells against the convex hull of their nodes: keep only the cells
     # whose (Newton) pull-back of the point lies in the reference triangle.
+    pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
     return [np.array([c for c in cs if _inside_reference(_cell_map(mesh, c, p)[0])],
-                     dtype=np.int32) for cs, p in zip(cells, points)]
-
-
-def _global_counts(comm: MPI.Comm, cells: list[np.ndarray]) -> np.ndarray:
-    """Global number of cells containing each point (each cell is owned by one rank)."""
-    local = np.array([len(c) for c in cells], dtype=np.int64)
-    total = np.empty_like(local)
-    comm.Allreduce(local, total, op=MPI.SUM)
-    return total
+                     dtype=np.int32) for cs, p in zip(cells, pts)]
 
 
 def _coordinate_element(mesh: dolfinx.mesh.Mesh) -> basix.finite_element.FiniteElement:
     """The scalar basix Lagrange element of the mesh's coordinate map (any degree)."""
-    cmap = mesh.geometry.cmap
+    cmap = compat.coordinate_map(mesh)
     return basix.create_element(basix.ElementFamily.P, basix.CellType.triangle, cmap.degree,
                                 basix.LagrangeVariant(cmap.variant))
 
@@ -142,13 +136,12 @@ def _cell_map(mesh: dolfinx.mesh.Mesh, cell: int, x: np.ndarray) -> tuple[np.nda
     Affine cells invert ``x = x0 + J X`` exactly; curved (degree-2) cells use dolfinx's Newton
     pull-back of the coordinate map, and J is the map's derivative at X (it varies in the cell).
     """
-    nodes = mesh.geometry.x[mesh.geometry.dofmap[cell], :_GDIM]
-    if mesh.geometry.cmap.degree == 1:
+    nodes = mesh.geometry.x[compat.geometry_dofmap(mesh)[cell], :_GDIM]
+    if compat.coordinate_element_degree(mesh) == 1:
         # basix reference triangle (0,0), (1,0), (0,1): columns are the edge vectors from x0
         J = np.column_stack((nodes[1] - nodes[0], nodes[2] - nodes[0]))
         return np.linalg.solve(J, x[:_GDIM] - nodes[0]), J
-    X = mesh.geometry.cmap.pull_back(np.ascontiguousarray(x[None, :_GDIM]),
-                                     np.ascontiguousarray(nodes))[0]
+    X = compat.pull_back(mesh, x[None, :_GDIM], nodes)[0]
     dphi = _coordinate_element(mesh).tabulate(1, X.reshape(1, _GDIM))[1:, 0, :, 0]  # (2, n)
     return X, nodes.T @ dphi.T
 
@@ -159,7 +152,7 @@ def _inside_reference(X: np.ndarray, tol: float = 1e-10) -> bool:
 
 
 def _cell_permutation(mesh: dolfinx.mesh.Mesh, cell: int) -> np.ndarray:
-    """DOLFINx-0.9-specific: the cell's permutation info word, as T_apply takes it."""
+    """The cell's permutation info word, as T_apply takes it."""
     mesh.topology.create_entity_permutations()
     return np.array([mesh.topology.get_cell_permutation_info()[cell]], dtype=np.uint32)
 
@@ -215,8 +208,8 @@ class PointSource:
         self.values, self.gradients = _as_coefficients(values, gradients, len(self.points))
         _check_same_on_all_ranks(self.comm, self.points, self.values, self.gradients)
         _check_space(V)
-        cells = _owned_cells_containing(V.mesh, self.points)
-        counts = _global_counts(self.comm, cells)
+        cells = owned_cells_containing_exactly(V.mesh, self.points)
+        counts = points_found(self.comm, cells)
         self._raise_if_outside(counts)
         self._dofs, self._coeffs = self._precompute(cells, counts)
 

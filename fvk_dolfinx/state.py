@@ -1,17 +1,25 @@
-"""A converged state of a plate and the quantities users need out of it (SPEC §6)."""
+"""A converged state of a plate and the quantities users need out of it: fields, energies,
+the stability count, point values and profiles."""
 
 from __future__ import annotations
 
 import dataclasses
 
-from mpi4py import MPI
-
 import numpy as np
 import ufl
-from dolfinx import fem, geometry
+from dolfinx import fem
 
 from fvk_dolfinx import compat, energy
 from fvk_dolfinx.defects import energy_mesh_dependence
+from fvk_dolfinx.utils import (
+    global_max,
+    global_sum,
+    owned_cells_containing,
+    point_segment_distances,
+    points_found,
+)
+
+__all__ = ["FvKState", "Profile", "evaluate"]
 
 
 def evaluate(f: fem.Function, points, boundary=None) -> np.ndarray:
@@ -33,54 +41,47 @@ def evaluate(f: fem.Function, points, boundary=None) -> np.ndarray:
     pts = np.zeros((len(np.atleast_2d(points)), 3))
     given = np.atleast_2d(np.asarray(points, dtype=float))
     pts[:, : given.shape[1]] = given
-    cells, counts = _owned_cells(msh, pts)
+    cells, counts = _located(msh, pts)
     if np.any(counts == 0) and boundary is not None:
         outside = np.flatnonzero(counts == 0)
         pts[outside, :2] = _snap_to_boundary(pts[outside, :2], *boundary)
-        cells, counts = _owned_cells(msh, pts)
+        cells, counts = _located(msh, pts)
     if np.any(counts == 0):
         raise ValueError(f"points outside the mesh: {pts[counts == 0][:, :2].tolist()}")
     size = int(np.prod(f.ufl_shape)) if f.ufl_shape else 1
     values = np.zeros((len(pts), size))
-    for i in range(len(pts)):
-        links = cells.links(i)
+    for i, links in enumerate(cells):
         if len(links):
             values[i] = f.eval(pts[i], links[:1]).reshape(-1)
-    values = msh.comm.allreduce(values, op=MPI.SUM)
+    values = global_sum(msh.comm, values)
     values /= counts[:, None]
     return values[:, 0] if not f.ufl_shape else values
 
 
-def _owned_cells(msh, pts: np.ndarray):
-    """Colliding owned cells of each point, and how many ranks found the point (global)."""
-    tdim = msh.topology.dim
-    owned = np.arange(msh.topology.index_map(tdim).size_local, dtype=np.int32)
-    tree = geometry.bb_tree(msh, tdim, entities=owned)
-    cells = geometry.compute_colliding_cells(
-        msh, geometry.compute_collisions_points(tree, pts), pts)
-    found = np.array([1.0 if len(cells.links(i)) else 0.0 for i in range(len(pts))])
-    return cells, msh.comm.allreduce(found, op=MPI.SUM)
+def _located(msh, pts: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    """The owned cells containing each point, and how many ranks found it (global): each rank
+    evaluates a point in one of its cells, so the mean is over ranks."""
+    cells = owned_cells_containing(msh, pts)
+    return cells, global_sum(msh.comm, np.array([float(len(c) > 0) for c in cells]))
 
 
 def _snap_to_boundary(points: np.ndarray, segments: np.ndarray, tolerances: np.ndarray):
     """Nearest points on the boundary facets; ValueError for points beyond the tolerance."""
-    a, ab = segments[:, 0], segments[:, 1] - segments[:, 0]
-    rel = points[:, None, :] - a[None]
-    t = np.clip(np.einsum("psk,sk->ps", rel, ab) / np.einsum("sk,sk->s", ab, ab), 0.0, 1.0)
-    foot = a[None] + t[..., None] * ab[None]
-    dist = np.linalg.norm(points[:, None, :] - foot, axis=2)
+    dist = point_segment_distances(points, segments)
     nearest = dist.argmin(axis=1)
-    rows = np.arange(len(points))
-    far = dist[rows, nearest] > tolerances[nearest]
+    gap = dist[np.arange(len(points)), nearest]
+    far = gap > tolerances[nearest]
     if np.any(far):
         raise ValueError(
             "points outside the mesh: " + ", ".join(
                 f"{tuple(np.round(p, 12).tolist())} ({d:.2e} from the boundary, tolerance "
-                f"{tol:.2e})" for p, d, tol in zip(points[far], dist[rows, nearest][far],
+                f"{tol:.2e})" for p, d, tol in zip(points[far], gap[far],
                                                     tolerances[nearest][far])))
+    a, ab = segments[nearest, 0], segments[nearest, 1] - segments[nearest, 0]
+    t = np.einsum("pk,pk->p", points - a, ab) / np.einsum("pk,pk->p", ab, ab)
     # a hair inside the facet's end points, so that the point lies in one of its cells
-    t = np.clip(t[rows, nearest], 1e-12, 1 - 1e-12)
-    return a[nearest] + t[:, None] * ab[nearest]
+    t = np.clip(t, 1e-12, 1 - 1e-12)
+    return a + t[:, None] * ab
 
 
 _FIELDS = {"deflection": 0, "airy": 1}
@@ -173,8 +174,7 @@ class FvKState:
     def max_abs_deflection(self) -> float:
         w = self.deflection
         n = w.function_space.dofmap.index_map.size_local
-        return self.plate.comm.allreduce(float(np.max(np.abs(w.x.array[:n]), initial=0.0)),
-                                         op=MPI.MAX)
+        return global_max(self.plate.comm, float(np.max(np.abs(w.x.array[:n]), initial=0.0)))
 
     def peak_deflection(self) -> tuple[float, np.ndarray]:
         """The largest |w| of the finite-element deflection over the whole plate, not only at
@@ -205,7 +205,7 @@ class FvKState:
         for _ in range(6):
             pts = np.zeros((len(grid), 3))
             pts[:, :2] = point + half * grid
-            inside = _owned_cells(msh, pts)[1] > 0
+            inside = points_found(msh.comm, owned_cells_containing(msh, pts)) > 0
             values = sign * evaluate(w, pts[inside])
             k = int(np.argmax(values))
             if values[k] > value:
@@ -219,8 +219,8 @@ class FvKState:
         n = ufl.FacetNormal(self.plate.mesh)
         w = ufl.split(self.u)[0]
         comm = self.plate.comm
-        jump = comm.allreduce(fem.assemble_scalar(fem.form(energy.slope_jump(w, n) * measure)))
-        length = comm.allreduce(fem.assemble_scalar(fem.form(
+        jump = global_sum(comm, fem.assemble_scalar(fem.form(energy.slope_jump(w, n) * measure)))
+        length = global_sum(comm, fem.assemble_scalar(fem.form(
             fem.Constant(self.plate.mesh, 1.0) * measure)))
         return -jump / length
 
@@ -299,9 +299,9 @@ class FvKState:
             f = ufl.dot(ufl.grad(f), ufl.FacetNormal(self.plate.mesh))
         ds = self.plate.measures.ds(self.plate.geometry.edges[edge])
         comm = self.plate.comm
-        total = comm.allreduce(fem.assemble_scalar(fem.form(f * ds)), op=MPI.SUM)
-        length = comm.allreduce(fem.assemble_scalar(fem.form(
-            fem.Constant(self.plate.mesh, 1.0) * ds)), op=MPI.SUM)
+        total = global_sum(comm, fem.assemble_scalar(fem.form(f * ds)))
+        length = global_sum(comm, fem.assemble_scalar(fem.form(
+            fem.Constant(self.plate.mesh, 1.0) * ds)))
         return total / length
 
     def summary(self) -> dict:
@@ -314,13 +314,3 @@ class FvKState:
         for name in self.plate.geometry.curves:
             out[f"slope_jump[{name}]"] = self.slope_jump(name)
         return out
-
-    def defect_forces(self, **kwargs) -> list[dict]:
-        """Configurational force ``-dPi/dx_o`` on every point defect (collective).
-
-        An energy-momentum (Eshelby) domain integral over an annulus about each defect, which
-        leaves the core out; see :func:`fvk_dolfinx.forces.defect_forces` for the arguments.
-        """
-        from fvk_dolfinx.forces import defect_forces
-
-        return defect_forces(self, **kwargs)

@@ -22,11 +22,13 @@ __all__ = [
     "boundary_segments",
     "bounding_box",
     "diameter",
+    "facet_segments",
     "global_max",
     "global_min",
     "global_sum",
     "on_root",
     "owned_cells_containing",
+    "owned_cells_near",
     "owned_subspace_dofs",
     "point_segment_distances",
     "points_found",
@@ -133,15 +135,19 @@ def _as_points3(points) -> np.ndarray:
     return out
 
 
+def _owned_bounding_box_collisions(mesh: dolfinx.mesh.Mesh, pts: np.ndarray):
+    tdim = mesh.topology.dim
+    owned = np.arange(mesh.topology.index_map(tdim).size_local, dtype=np.int32)
+    tree = dolfinx.geometry.bb_tree(mesh, tdim, entities=owned)
+    return dolfinx.geometry.compute_collisions_points(tree, pts)
+
+
 def owned_cells_containing(mesh: dolfinx.mesh.Mesh, points) -> list[np.ndarray]:
     """For each point (2D or 3D coordinates), the owned (not ghost) local cells whose
     bounding geometry contains it, on this rank. Curved cells are tested against the convex
     hull of their nodes (DOLFINx's test): callers that need the exact cell pull back."""
     pts = _as_points3(points)
-    tdim = mesh.topology.dim
-    owned = np.arange(mesh.topology.index_map(tdim).size_local, dtype=np.int32)
-    tree = dolfinx.geometry.bb_tree(mesh, tdim, entities=owned)
-    candidates = dolfinx.geometry.compute_collisions_points(tree, pts)
+    candidates = _owned_bounding_box_collisions(mesh, pts)
     colliding = dolfinx.geometry.compute_colliding_cells(mesh, candidates, pts)
     return [np.asarray(colliding.links(i), dtype=np.int32) for i in range(len(pts))]
 
@@ -174,8 +180,26 @@ def boundary_segments(mesh: dolfinx.mesh.Mesh, gather: bool = True
     tdim = mesh.topology.dim
     mesh.topology.create_connectivity(tdim - 1, tdim)
     facets = dolfinx.mesh.exterior_facet_indices(mesh.topology)
-    nodes = compat.entities_to_geometry(mesh, tdim - 1, facets)[:, :2]  # the end vertices
-    segs = mesh.geometry.x[nodes][:, :, :2].reshape(-1, 2, 2)  # (0, 2, 2) on an empty rank
+    segs = facet_segments(mesh, facets)
     if gather:
         segs = np.concatenate(mesh.comm.allgather(segs))
     return segs, facets
+
+
+def facet_segments(mesh: dolfinx.mesh.Mesh, facets) -> np.ndarray:
+    """The local facets as straight segments between their end vertices, (n, 2, 2) (a curved
+    facet's chord); (0, 2, 2) for no facets. Not collective."""
+    fdim = mesh.topology.dim - 1
+    mesh.topology.create_connectivity(fdim, fdim + 1)
+    nodes = compat.entities_to_geometry(mesh, fdim, facets)[:, :2]  # the end vertices
+    return mesh.geometry.x[nodes][:, :, :2].reshape(-1, 2, 2)
+
+
+def owned_cells_near(mesh: dolfinx.mesh.Mesh, points) -> list[np.ndarray]:
+    """For each point (2D or 3D coordinates), the owned local cells whose bounding box
+    contains it, on this rank: candidates for a pull-back (a point on a curved boundary facet
+    may lie outside the hull of its cell's nodes, where :func:`owned_cells_containing` misses
+    it)."""
+    pts = _as_points3(points)
+    candidates = _owned_bounding_box_collisions(mesh, pts)
+    return [np.asarray(candidates.links(i), dtype=np.int32) for i in range(len(pts))]

@@ -134,7 +134,7 @@ def test_a_rank_without_boundary_facets():
     segments of forces) run there, and agree with the serial answers."""
     import types
 
-    from fvk_dolfinx import cases, forces
+    from fvk_dolfinx import cases, utils
 
     n = 6
 
@@ -151,6 +151,6 @@ def test_a_rank_without_boundary_facets():
     if comm.size > 1:
         assert (len(facets) == 0) == (comm.rank == comm.size - 1)
     assert comm.allreduce(len(facets), op=MPI.SUM) == 4 * n
-    assert forces._boundary_segments(msh).shape == (4 * n, 2, 2)
+    assert utils.boundary_segments(msh)[0].shape == (4 * n, 2, 2)
     geo = types.SimpleNamespace(mesh=msh)
     assert cases._mesh_boundary_distance(geo, (0.5, 0.4)) == pytest.approx(0.4)

@@ -36,7 +36,7 @@ from fvk_dolfinx.plate import FvKPlate
 R, E, D = 1.0, 1.0, 1.0  # disc radius, moduli (D large: the flat state is stable)
 B, OMEGA = 0.01, 0.1  # Burgers vector length, disclination angle
 RC = 0.05  # core radius of the centred defects
-PAPER = Material(40.0, 0.01, 0.3)  # the paper's plate (SPEC §7)
+PAPER = Material(40.0, 0.01, 0.3)  # the paper's plate (E = 40, D = 0.01)
 THREE_CORNERS = ["bottom_left", "bottom_right", "top_left"]
 
 

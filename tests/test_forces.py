@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 from test_closed_forms import dislocation_airy
 
+from fvk_dolfinx.analysis.forces import annulus_force, defect_forces
+from fvk_dolfinx.analysis.relaxation import relax_defects
 from fvk_dolfinx.buckling import buckled_state
 from fvk_dolfinx.defects import EdgeDislocation, ScrewDislocation, WedgeDisclination
-from fvk_dolfinx.forces import annulus_force, defect_forces, relax_defects
 from fvk_dolfinx.geometry import disc, rectangle
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate

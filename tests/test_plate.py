@@ -100,7 +100,7 @@ def test_manufactured_linear_membrane_rates(degree, ns, l2_rate, h2_rate):
 
 
 def test_coupling_facet_terms_matter():
-    """Without the facet terms of the coupling (SPEC's cellwise form) Phi's H2 rate degrades.
+    """Without the facet terms of the coupling (the cellwise form alone) Phi's H2 rate degrades.
 
     Measured (clamped, P2, n = 16 -> 32): rate 0.71 without, 1.02 with; at n = 32 the Phi
     H2 error is 0.082 with and 0.112 without (ratio 0.73); asserted below 0.85.

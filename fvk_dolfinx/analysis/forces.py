@@ -25,37 +25,34 @@ core and carries no net flux; what the annulus measures is the field of everythi
 defects, the images of the free edges, buckling), as the continuum identity says it must. The
 annulus must hold no other source (checked for point defects and the boundary).
 
-Also :func:`relax_defects`, a damped gradient flow of defect positions along their forces.
+:mod:`fvk_dolfinx.analysis.relaxation` moves the defects along these forces.
 """
 
 from __future__ import annotations
 
-import csv
-import dataclasses
 import math
-import pathlib
 import warnings
 import weakref
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
-
-from mpi4py import MPI
 
 import dolfinx
 import numpy as np
 import ufl
 from dolfinx import fem
 
-from fvk_dolfinx import compat, energy
+from fvk_dolfinx import energy
 from fvk_dolfinx.defects import EdgeDislocation, ReferenceShape, WedgeDisclination
+from fvk_dolfinx.utils import boundary_segments, global_max, global_sum, point_segment_distances
 
 __all__ = [
     "POINT_DEFECTS",
-    "RelaxationPath",
     "annulus_force",
+    "default_radii",
     "defect_forces",
+    "distance_to_boundary",
     "energy_momentum_integrand",
-    "relax_defects",
+    "point_defects",
 ]
 
 POINT_DEFECTS = (WedgeDisclination, EdgeDislocation)
@@ -94,7 +91,8 @@ def energy_momentum_integrand(w, phi, D, E, nu, grad_q, hess_q):
     M = energy.bending_moments(w, D, nu)
     N = energy.membrane_compliance(phi, E, nu)
     sigma = energy.airy_stress(phi)
-    # Pi's density (SPEC §2 without the facet terms, which vanish for the continuum fields)
+    # Pi's density (docs/theory.md, "The functional", without the facet terms of the
+    # discretisation, which vanish for the continuum fields)
     L = 0.5 * ufl.inner(M, Hw) - 0.5 * ufl.inner(N, Hphi) + 0.5 * ufl.dot(gw, ufl.dot(sigma, gw))
     # conjugates dL/d(grad u) and dL/d(Hess u); d(a.cof(H)a)/dH = cof(a a) = |a|^2 I - a a
     P_w = ufl.dot(sigma, gw)
@@ -177,35 +175,22 @@ def annulus_force(state, site, r1: float, r2: float) -> np.ndarray:
     ff.u.x.array[:] = state.u.x.array
     ff.site.value[:] = np.asarray(site, dtype=float).ravel()[:2]
     ff.r1.value, ff.r2.value = r1, r2
-    return np.array([ff.comm.allreduce(fem.assemble_scalar(f), op=MPI.SUM) for f in ff.forms])
+    return np.array([global_sum(ff.comm, fem.assemble_scalar(f)) for f in ff.forms])
 
 
 # --- sites, distances, defaults -----------------------------------------------------------
-
-
-def _boundary_segments(msh) -> np.ndarray:
-    """Every boundary facet's end points, (n, 2, 2), gathered on every rank."""
-    tdim = msh.topology.dim
-    msh.topology.create_connectivity(tdim - 1, tdim)
-    facets = dolfinx.mesh.exterior_facet_indices(msh.topology)
-    nodes = compat.entities_to_geometry(msh, tdim - 1, facets)[:, :2]  # end vertices
-    segs = msh.geometry.x[nodes][:, :, :2].reshape(-1, 2, 2)  # (0, 2, 2) on a rank without any
-    return np.concatenate(msh.comm.allgather(segs))
 
 
 _SEGMENTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def distance_to_boundary(plate, point) -> float:
-    """Distance from a point to the plate's boundary (the mesh's boundary facets)."""
+    """Distance from a point to the plate's boundary (the mesh's boundary facets; collective
+    at the first call for a mesh, which gathers them)."""
     if plate.mesh not in _SEGMENTS:
-        _SEGMENTS[plate.mesh] = _boundary_segments(plate.mesh)
-    seg = _SEGMENTS[plate.mesh]
+        _SEGMENTS[plate.mesh] = boundary_segments(plate.mesh)[0]
     p = np.asarray(point, dtype=float).ravel()[:2]
-    a, b = seg[:, 0], seg[:, 1]
-    ab = b - a
-    t = np.clip(((p - a) * ab).sum(axis=1) / np.maximum((ab * ab).sum(axis=1), 1e-300), 0, 1)
-    return float(np.min(np.linalg.norm(a + t[:, None] * ab - p, axis=1)))
+    return float(np.min(point_segment_distances(p, _SEGMENTS[plate.mesh])))
 
 
 def point_defects(plate) -> list[tuple[int, Any, np.ndarray]]:
@@ -261,7 +246,7 @@ def _largest_cell(plate, site, r2) -> float:
     diam = msh.h(tdim, cells)
     mid = dolfinx.mesh.compute_midpoints(msh, tdim, cells)[:, :2]
     near = np.linalg.norm(mid - np.asarray(site)[:2], axis=1) < r2
-    return plate.comm.allreduce(float(diam[near].max()) if near.any() else 0.0, op=MPI.MAX)
+    return global_max(plate.comm, float(diam[near].max()) if near.any() else 0.0)
 
 
 # --- the user's entry point -------------------------------------------------------------------
@@ -318,167 +303,3 @@ def defect_forces(state, radii: dict | tuple[float, float] | None = None,
             item["climb"] = float(F @ np.array([-m[1], m[0]]))
         out.append(item)
     return out
-
-
-# --- relaxation -------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass
-class RelaxationPath:
-    """What :func:`relax_defects` did: one row per step.
-
-    Attributes:
-        rows: dicts with ``step``, ``pi``, ``max_abs_w``, and per moving defect ``x{i}``,
-            ``y{i}``, ``Fx{i}``, ``Fy{i}``.
-        reason: "converged" (all forces below the tolerance), "boundary" (a defect came within
-            ``margin`` of the boundary), "collision" (two defects came within ``margin``),
-            "steps" (the step limit).
-        state: the last equilibrium.
-    """
-
-    rows: list[dict]
-    reason: str
-    state: Any
-
-    def write_csv(self, comm: MPI.Comm, path) -> pathlib.Path:
-        """The path as a CSV table (rank 0 writes, atomically; collective: a failure is raised
-        on every rank)."""
-        from fvk_dolfinx.io import atomic_write
-
-        def write(tmp):
-            with open(tmp, "w", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=list(self.rows[0]))
-                writer.writeheader()
-                writer.writerows(self.rows)
-
-        return atomic_write(comm, path, write, collective=False)
-
-    def positions(self, i: int) -> np.ndarray:
-        """The path (n, 2) of moving defect i."""
-        return np.array([[r[f"x{i}"], r[f"y{i}"]] for r in self.rows])
-
-
-def relax_defects(plate_or_factory, moving: Sequence[int], *, defects: Sequence | None = None,
-                  mobility: float = 1.0, max_step: float = 0.05, tol: float = 1e-8,
-                  margin: float | None = None, steps: int = 50, initial=None,
-                  solve: Callable | None = None, radii: tuple[float, float] | None = None,
-                  log: Callable[[str], None] | None = None) -> RelaxationPath:
-    """Move chosen point defects along their forces until they vanish (damped gradient flow).
-
-    Each step solves the plate with the defects where they are (from the previous state, so
-    that a buckled branch is followed), measures the forces with :func:`defect_forces`, and
-    moves every moving defect by ``mobility * F`` (explicit Euler), the largest displacement
-    capped at ``max_step``. The mesh is not changed: a point defect may sit anywhere in a cell.
-
-    Args:
-        plate_or_factory: an FvKPlate whose moving defects have a ``core_radius`` (they are
-            moved in place: their site is a Constant of the forms, no rebuilding), or a
-            callable ``defects -> FvKPlate`` building the plate for a defect list (the same
-            mesh and degree each time; needed for Dirac defects).
-        moving: indices of the moving defects (WedgeDisclination or EdgeDislocation) in the
-            plate's defect list (or in ``defects``).
-        defects: the initial defect list, with a factory.
-        mobility: step = mobility * F.
-        max_step: the largest displacement of any defect per step.
-        tol: stop when every moving defect's |F| is below it.
-        margin: stop when a moving defect comes closer than this to the boundary or to
-            another point defect (default: 2 max_step).
-        steps: the step limit.
-        initial: a state to start the first solve from (None: the plate's current state).
-        solve: ``solve(plate, initial) -> FvKState`` (default ``plate.solve(initial)``).
-        radii: the annulus (r1, r2) for all defects (default :func:`default_radii`).
-        log: a callable for progress lines (printing on rank 0 is the caller's business).
-
-    Returns:
-        A :class:`RelaxationPath`.
-    """
-    factory = None if _is_plate(plate_or_factory) else plate_or_factory
-    if factory is None:
-        plate = plate_or_factory
-        defects = list(plate.defects)
-    elif defects is None:
-        raise ValueError("relax_defects: with a factory, give the initial defects= list")
-    defects = list(defects)
-    for i in moving:
-        if not (0 <= i < len(defects)) or not isinstance(defects[i], POINT_DEFECTS):
-            raise ValueError(f"moving = {list(moving)!r}: index {i!r} is not a point defect "
-                             f"(WedgeDisclination or EdgeDislocation) of the {len(defects)} given")
-        if factory is None and getattr(defects[i], "core_radius", None) is None:
-            raise ValueError(f"relax_defects: defect {i} is a Dirac ({defects[i]!r}); on a built "
-                             "plate only defects with a core_radius can move: give it one, or "
-                             "pass a factory that builds a plate per step")
-    if not (mobility > 0 and max_step > 0 and steps >= 1):
-        raise ValueError(f"mobility = {mobility!r}, max_step = {max_step!r}, steps = {steps!r}: "
-                         "all must be positive")
-    margin = 2 * max_step if margin is None else margin
-    solve = solve or (lambda p, start: p.solve(start))
-    rows: list[dict] = []
-    state, reason = initial, "steps"
-    for step in range(steps + 1):
-        if factory is not None:
-            plate = factory(defects)
-        state = solve(plate, _transfer(state, plate))
-        forces = {f["index"]: np.array(f["force"]) for f in defect_forces(state, radii=radii)}
-        row = {"step": step, "pi": state.energies()["pi"], "max_abs_w": state.max_abs_deflection()}
-        for i in moving:
-            xy = plate.site(defects[i].site)[:2]
-            row.update({f"x{i}": xy[0], f"y{i}": xy[1], f"Fx{i}": forces[i][0],
-                        f"Fy{i}": forces[i][1]})
-        rows.append(row)
-        if log is not None:
-            log(f"step {step}: Pi = {row['pi']:.6g}, " + ", ".join(
-                f"defect {i} at ({row[f'x{i}']:.4f}, {row[f'y{i}']:.4f}) F = "
-                f"({row[f'Fx{i}']:.3e}, {row[f'Fy{i}']:.3e})" for i in moving))
-        if max(np.linalg.norm(forces[i]) for i in moving) < tol:
-            reason = "converged"
-            break
-        if step == steps:
-            break
-        hit = _too_close(plate, defects, moving, margin)
-        if hit:
-            reason = hit
-            break
-        move = {i: mobility * forces[i] for i in moving}
-        longest = max(np.linalg.norm(v) for v in move.values())
-        scale = min(1.0, max_step / longest) if longest > 0 else 1.0
-        for i in moving:
-            xy = plate.site(defects[i].site)[:2] + scale * move[i]
-            site = (float(xy[0]), float(xy[1]))
-            if factory is None:
-                defects[i].site = site  # moves the core's Constant in the plate's forms
-            else:
-                defects[i] = dataclasses.replace(defects[i], site=site)
-        if factory is not None:
-            plate.destroy()
-    return RelaxationPath(rows, reason, state)
-
-
-def _is_plate(obj) -> bool:
-    from fvk_dolfinx.plate import FvKPlate
-
-    return isinstance(obj, FvKPlate)
-
-
-def _too_close(plate, defects, moving, margin) -> str | None:
-    sites = {i: plate.site(d.site)[:2] for i, d in enumerate(defects)
-             if isinstance(d, POINT_DEFECTS)}
-    for i in moving:
-        if distance_to_boundary(plate, sites[i]) < margin:
-            return "boundary"
-        if any(np.linalg.norm(sites[i] - s) < margin for j, s in sites.items() if j != i):
-            return "collision"
-    return None
-
-
-def _transfer(state, plate):
-    """The previous state's fields as the initial guess on a new plate (same mesh and space)."""
-    if state is None:
-        return None
-    if state.plate is plate:
-        return state
-    u = fem.Function(plate.W)
-    if u.x.array.shape != state.u.x.array.shape:
-        raise ValueError("relax_defects: the factory must build every plate on the same mesh "
-                         "and degree (the previous state is the next initial guess)")
-    u.x.array[:] = state.u.x.array
-    return u
