@@ -35,10 +35,10 @@ import numpy as np
 import ufl
 from dolfinx import fem
 
-from fvk_dolfinx.adaptivity import adapt, circle_projection
+from fvk_dolfinx.analysis.adaptivity import adapt
 from fvk_dolfinx.buckling import buckled_state
 from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination
-from fvk_dolfinx.geometry import disc, rectangle
+from fvk_dolfinx.geometry import circle_projection, disc, rectangle
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
 

@@ -70,7 +70,7 @@ def _hash_files(paths) -> str:
 
 def package_hash() -> str:
     """Hash of the package's Python sources (any change makes every demo stale)."""
-    return _hash_files((ROOT / "fvk_dolfinx").glob("*.py"))
+    return _hash_files((ROOT / "fvk_dolfinx").rglob("*.py"))
 
 
 def demo_sources(demo: str) -> list[pathlib.Path]:

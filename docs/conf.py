@@ -412,8 +412,16 @@ PRIVATE_MODULES = {"compat", "__main__", "__init__"}
 
 
 def _public_modules() -> list[str]:
-    return sorted(p.stem for p in (ROOT / "fvk_dolfinx").glob("*.py")
-                  if p.stem not in PRIVATE_MODULES and not p.stem.startswith("_"))
+    """The package's modules and subpackages as dotted names below ``fvk_dolfinx`` (e.g.
+    ``cases`` and ``cases.schema``), the private ones left out."""
+    out = []
+    for p in (ROOT / "fvk_dolfinx").rglob("*.py"):
+        parts = p.relative_to(ROOT / "fvk_dolfinx").with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        if parts and not any(q in PRIVATE_MODULES or q.startswith("_") for q in parts):
+            out.append(".".join(parts))
+    return sorted(out)
 
 
 def _members(modname: str) -> tuple[list[str], list[tuple[str, str]]]:
@@ -430,6 +438,12 @@ def _members(modname: str) -> tuple[list[str], list[tuple[str, str]]]:
     own, imported = [], []
     for name in names:
         where = getattr(getattr(module, name), "__module__", modname)
+        if hasattr(module, "__path__") and (where == modname or not str(where).startswith("fvk_")):
+            # data a package re-exports (a tuple has no module of its own): the submodule
+            # whose __all__ holds the same object
+            where = next((m for m in sorted(sys.modules) if m.startswith(modname + ".")
+                          and name in getattr(sys.modules[m], "__all__", ())
+                          and getattr(sys.modules[m], name) is getattr(module, name)), modname)
         if where == modname or not isinstance(where, str) or not where.startswith("fvk_"):
             own.append(name)
         else:

@@ -3,7 +3,7 @@
 from importlib.metadata import PackageNotFoundError, version
 
 from fvk_dolfinx import compat  # noqa: F401  (first: refuses an unsupported DOLFINx at once)
-from fvk_dolfinx.adaptivity import adapt, refine_geometry
+from fvk_dolfinx.analysis.adaptivity import adapt
 from fvk_dolfinx.defects import (
     BendingGrowth,
     DisclinationDensity,
@@ -31,6 +31,7 @@ from fvk_dolfinx.geometry import (
     paper_plate,
     polygon,
     rectangle,
+    refine_geometry,
 )
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.newton import NewtonError

@@ -28,6 +28,10 @@ import sys
 
 from mpi4py import MPI
 
+from fvk_dolfinx.cases import Case, CaseError, SolveError, load_case, run_case
+from fvk_dolfinx.io import OutputFolderError, check_output_folder
+from fvk_dolfinx.utils import rank0_print
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -91,8 +95,6 @@ def _parser() -> argparse.ArgumentParser:
 
 def _load(args, say) -> list | None:
     """The checked cases with the command line's overrides, or None (problems printed)."""
-    from fvk_dolfinx.cases import CaseError, load_case
-
     cases, problems = [], []
     if args.h is not None and not args.h > 0:
         problems.append(f"--h {args.h!r} is not allowed; the mesh size must be > 0")
@@ -115,13 +117,56 @@ def _load(args, say) -> list | None:
     return cases
 
 
+def _run_one(case: Case, out: pathlib.Path, args, comm: MPI.Comm, say) -> int:
+    """Run one case; its exit status (the problem printed)."""
+    overwrite = getattr(args, "overwrite", False)
+    try:
+        summary = run_case(case, comm, output=out, quiet=args.quiet, overwrite=overwrite,
+                           resume=args.command == "resume",
+                           pictures=False if args.no_pictures else None,
+                           fields=False if args.no_fields else None)
+    except CaseError as e:
+        problem, status = str(e), EXIT_BAD_INPUT
+    except NotImplementedError as e:
+        problem, status = f"{case.source}: not yet: {e}", EXIT_BAD_INPUT
+    except OutputFolderError as e:
+        problem, status = f"{case.source}: {e}", EXIT_OUTPUT
+    except SolveError as e:
+        problem, status = f"{case.source}: no result: {e.reason}\n{e.advice}", EXIT_NEWTON
+    else:
+        return _verdict(case, summary, args.quiet, say)
+    say(problem, file=sys.stderr)
+    return status
+
+
+def _verdict(case: Case, summary: dict, quiet: bool, say) -> int:
+    """The exit status of a run that wrote a result (warnings printed)."""
+    if quiet:
+        say(f"{case.name}: max|w| = {summary['max_abs_w']:.5g}, unstable directions "
+            f"{summary['stability']}, {summary['wall_time']['total']:.1f} s")
+    status = EXIT_OK
+    if not summary["stable"]:
+        say(f"{case.source}: {summary['advice']}", file=sys.stderr)
+        status = EXIT_UNSTABLE
+    if not summary["shallow"]:
+        say(f"{case.source}: warning: max|w| = {summary['max_abs_w']:.4g} exceeds "
+            f"0.3 x the plate's diameter ({summary['diameter']:.4g}); the shallow-shell "
+            "(FvK) equations are not meant for it", file=sys.stderr)
+    return status
+
+
+def _outputs(cases: list[Case], output: pathlib.Path | None) -> list[pathlib.Path]:
+    """Each case's output folder: ``output`` (``output/NAME`` with several cases), default
+    ``output/NAME``."""
+    if output is None:
+        return [pathlib.Path("output") / c.name for c in cases]
+    return [output / c.name if len(cases) > 1 else output for c in cases]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (see ``EXIT_CODES``)."""
-    from fvk_dolfinx.cases import CaseError, SolveError, run_case
-    from fvk_dolfinx.io import OutputFolderError, check_output_folder
-
     comm = MPI.COMM_WORLD
-    say = print if comm.rank == 0 else (lambda *a, **k: None)
+    say = rank0_print(comm)
     try:
         args = _parser().parse_args(argv)
     except SystemExit as e:  # argparse already printed the usage (on every rank)
@@ -136,56 +181,16 @@ def main(argv: list[str] | None = None) -> int:
             say(f"{c.source}: ok ({c.name}: {c.geometry['builder']}, {len(c.defects)} "
                 f"defect(s)" + (f", ~{n:.0f} cells" if n else "") + ")")
         return EXIT_OK
-    resume = args.command == "resume"
-    overwrite = getattr(args, "overwrite", False)
-
-    outputs = []
-    for case in cases:
-        out = args.output
-        if out is not None and len(cases) > 1:
-            out = out / case.name
-        outputs.append(out if out is not None else pathlib.Path("output") / case.name)
+    outputs = _outputs(cases, args.output)
     # every output folder checked before the first case is meshed
     for case, out in zip(cases, outputs):
         try:
-            check_output_folder(comm, out, case.name, overwrite=overwrite or resume)
+            check_output_folder(comm, out, case.name, overwrite=getattr(args, "overwrite", False)
+                                or args.command == "resume")
         except OutputFolderError as e:
             say(f"{case.source}: {e}", file=sys.stderr)
             return EXIT_OUTPUT
-
-    status = EXIT_OK
-    for case, out in zip(cases, outputs):
-        try:
-            summary = run_case(case, comm, output=out, quiet=args.quiet, overwrite=overwrite,
-                               resume=resume, pictures=False if args.no_pictures else None,
-                               fields=False if args.no_fields else None)
-        except CaseError as e:
-            say(str(e), file=sys.stderr)
-            status = max(status, EXIT_BAD_INPUT)
-            continue
-        except NotImplementedError as e:
-            say(f"{case.source}: not yet: {e}", file=sys.stderr)
-            status = max(status, EXIT_BAD_INPUT)
-            continue
-        except OutputFolderError as e:
-            say(f"{case.source}: {e}", file=sys.stderr)
-            status = max(status, EXIT_OUTPUT)
-            continue
-        except SolveError as e:
-            say(f"{case.source}: no result: {e.reason}\n{e.advice}", file=sys.stderr)
-            status = max(status, EXIT_NEWTON)
-            continue
-        if args.quiet:
-            say(f"{case.name}: max|w| = {summary['max_abs_w']:.5g}, unstable directions "
-                f"{summary['stability']}, {summary['wall_time']['total']:.1f} s")
-        if not summary["stable"]:
-            say(f"{case.source}: {summary['advice']}", file=sys.stderr)
-            status = max(status, EXIT_UNSTABLE)
-        if not summary["shallow"]:
-            say(f"{case.source}: warning: max|w| = {summary['max_abs_w']:.4g} exceeds "
-                f"0.3 x the plate's diameter ({summary['diameter']:.4g}); the shallow-shell "
-                "(FvK) equations are not meant for it", file=sys.stderr)
-    return status
+    return max(_run_one(case, out, args, comm, say) for case, out in zip(cases, outputs))
 
 
 if __name__ == "__main__":

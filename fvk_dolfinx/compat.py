@@ -172,3 +172,42 @@ def collapse(space):
     if dofs.ndim == 2:  # 0.11: one row per cell type
         (dofs,) = dofs
     return V, dofs
+
+
+# --- mesh geometry and refinement (geometry/, analysis/adaptivity) ----------------------------
+def geometry_dofmap(msh) -> np.ndarray:
+    """The geometry dofmap, (cells, nodes per cell), of a mesh of one cell type (0.11 deprecates
+    ``geometry.dofmap`` for ``geometry.dofmaps[0]``, which 0.9 lacks)."""
+    if DOLFINX_VERSION >= (0, 11):
+        return msh.geometry.dofmaps[0]
+    return msh.geometry.dofmap
+
+
+def coordinate_map(msh):
+    """The coordinate element of a mesh of one cell type (0.11 deprecates ``geometry.cmap`` for
+    ``geometry.cmaps[0]``, which 0.9 lacks)."""
+    if DOLFINX_VERSION >= (0, 11):
+        return msh.geometry.cmaps[0]
+    return msh.geometry.cmap
+
+
+def coordinate_degree(msh) -> int:
+    """The polynomial degree of the mesh's coordinate map (1 straight, 2 curved cells)."""
+    return coordinate_map(msh).degree
+
+
+def refine_serial(msh, edges: np.ndarray):
+    """Plaza refinement of the marked ``edges`` without redistributing the cells: (refined mesh,
+    parent cell of each refined cell, parent facet index of each refined cell's facets).
+
+    The signature is that of 0.9 and 0.11 alike; it lives here because refinement's options and
+    defaults changed between them (0.11: an identity partitioner by default, 0.9 a new
+    partition), so only this spelling, ``partitioner=None``, means the same in both."""
+    return dolfinx.mesh.refine(msh, edges, partitioner=None,
+                               option=dolfinx.mesh.RefinementOption.parent_cell_and_facet)
+
+
+def transfer_tags(tags, fine, parent_cell: np.ndarray, parent_facet: np.ndarray | None = None):
+    """Cell tags (or, given ``parent_facet``, facet tags) of a coarse mesh on its refinement
+    (:func:`refine_serial`); 0.9 does it on a serial mesh only."""
+    return dolfinx.mesh.transfer_meshtag(tags, fine, parent_cell, parent_facet)

@@ -38,7 +38,7 @@ import ufl
 from dolfinx import fem
 from dolfinx.io import VTXWriter, XDMFFile
 
-from fvk_dolfinx import compat
+from fvk_dolfinx import compat, energy
 from fvk_dolfinx.utils import on_root
 
 __all__ = [
@@ -178,8 +178,6 @@ def derived_fields(state, degree: int | None = None) -> dict[str, fem.Function]:
     Returns:
         ``{"sigma_11", "sigma_22", "sigma_12", "K"}`` -> Function.
     """
-    from fvk_dolfinx import energy
-
     plate = state.plate
     k = plate.degree
     degree = 2 * (k - 2) if degree is None else degree
@@ -331,8 +329,8 @@ def check_output_folder(comm: MPI.Comm, path: str | os.PathLike, name: str, *,
     every rank, with the reason and what to do.
     """
     path = pathlib.Path(path)
-    problem = _check_folder(path, name, overwrite) if comm.rank == 0 else None
-    problem = comm.bcast(problem, root=0)
+    problem = on_root(comm, lambda: _check_folder(path, name, overwrite), "checking the output "
+                      "folder")
     if problem:
         raise OutputFolderError(problem)
     return path

@@ -3,8 +3,8 @@
 * :func:`plot_deflection`: the warped surface w, coloured by w (3D view);
 * :func:`plot_stresses`: the maps of sigma_11, sigma_22, sigma_12 (top view);
 * :func:`plot_figure`: the paper's figure layout, w and the three stresses side by side;
-* :func:`contact_sheet`: a grid of warped-w panels with captions (the disclination-growth
-  study, figures disclgrowth1 and disclgrowth2), from :func:`surface_data` of each state.
+* :func:`contact_sheet`: a grid of warped-w panels with captions (the paper's
+  disclination-growth study), from :func:`surface_data` of each state.
 
 Every function is collective: each rank turns its owned cells into VTK arrays
 (``dolfinx.plot.vtk_mesh``), rank 0 gathers them, renders and writes the PNG (through a
@@ -27,6 +27,7 @@ import numpy as np
 from dolfinx import fem
 
 from fvk_dolfinx.io import atomic_write, derived_fields
+from fvk_dolfinx.utils import on_root
 
 __all__ = [
     "NoDisplayError",
@@ -52,22 +53,24 @@ class NoDisplayError(RuntimeError):
     """Off-screen pictures need an X display (e.g. ``xvfb-run``) and there is none."""
 
 
+def _display_problem() -> str | None:
+    """Why pictures cannot be rendered here (no pyvista, no display), or None."""
+    try:
+        import pyvista  # noqa: F401  (optional: imported only for pictures)
+    except ImportError as e:
+        return f"pyvista cannot be imported ({e}); install python3-pyvista"
+    if not os.environ.get("DISPLAY") and not os.environ.get("FVK_NO_DISPLAY_OK"):
+        return ("pictures need an X display for pyvista/VTK off-screen rendering and "
+                "DISPLAY is not set: run under xvfb-run (./fvk-env does), e.g. "
+                "'xvfb-run -a python3 ...', or switch pictures off "
+                "([output] pictures = false, --no-pictures). Set FVK_NO_DISPLAY_OK=1 "
+                "if your VTK renders without X (EGL/OSMesa build).")
+    return None
+
+
 def _check_display(comm: MPI.Comm) -> None:
     """Raise NoDisplayError on every rank if rank 0 has no display or no pyvista."""
-    problem = None
-    if comm.rank == 0:
-        try:
-            import pyvista  # noqa: F401
-        except ImportError as e:
-            problem = f"pyvista cannot be imported ({e}); install python3-pyvista"
-        else:
-            if not os.environ.get("DISPLAY") and not os.environ.get("FVK_NO_DISPLAY_OK"):
-                problem = ("pictures need an X display for pyvista/VTK off-screen rendering and "
-                           "DISPLAY is not set: run under xvfb-run (./fvk-env does), e.g. "
-                           "'xvfb-run -a python3 ...', or switch pictures off "
-                           "([output] pictures = false, --no-pictures). Set FVK_NO_DISPLAY_OK=1 "
-                           "if your VTK renders without X (EGL/OSMesa build).")
-    problem = comm.bcast(problem, root=0)
+    problem = on_root(comm, _display_problem, "checking the display")
     if problem:
         raise NoDisplayError(problem)
 

@@ -20,18 +20,24 @@ from benchmarks.time_to_accuracy import (
     edge1_plate,
     edge1_solve,
 )
-from fvk_dolfinx.adaptivity import (
-    _cell_values,
+from fvk_dolfinx import compat
+from fvk_dolfinx.analysis.adaptivity import (
     adapt,
-    circle_projection,
+    cell_values,
     dorfler_mark,
     dual_solution,
     indicator,
-    refine_geometry,
     total,
 )
 from fvk_dolfinx.cases import CaseError, load_case, run_case
-from fvk_dolfinx.geometry import Circle, Segment, disc, rectangle
+from fvk_dolfinx.geometry import (
+    Circle,
+    Segment,
+    circle_projection,
+    disc,
+    rectangle,
+    refine_geometry,
+)
 from fvk_dolfinx.state import FvKState
 
 
@@ -45,7 +51,7 @@ def _near_centre(geo, radius=0.4):
     number of ranks (a geometric marking)."""
     msh = geo.mesh
     n = msh.topology.index_map(2).size_local
-    x = msh.geometry.x[msh.geometry.dofmap[:n, 0], :2]
+    x = msh.geometry.x[compat.geometry_dofmap(msh)[:n, 0], :2]
     return np.flatnonzero(np.linalg.norm(x - 1.0, axis=1) < radius).astype(np.int32)
 
 
@@ -95,7 +101,7 @@ def test_dorfler_marking_is_minimal_and_global(comm):
     plate = dipole_plate(dipole_geometry(comm, 0.25, 2), 2)
     state = dipole_solve(plate)
     eta2 = indicator(plate, state)
-    values = _cell_values(eta2)  # per owned cell, as dorfler_mark's indices
+    values = cell_values(eta2)  # per owned cell, as dorfler_mark's indices
     assert comm.allreduce(float(values.min()), op=MPI.MIN) >= 0.0
     for theta in (0.3, 0.6):
         marked = dorfler_mark(eta2, theta)

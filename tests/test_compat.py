@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from dolfinx import fem, mesh
 
-from fvk_dolfinx import compat
+from fvk_dolfinx import compat, utils
+from fvk_dolfinx.geometry import boundary_distance, disc
 
 
 @pytest.mark.parametrize("found", ["0.8.0", "0.12.0", "1.0.0"])
@@ -95,8 +96,6 @@ def test_interpolation_points_are_an_array(mixed):
 def test_entities_to_geometry_of_no_entities_is_empty(order):
     """No entities -> a (0, nodes per entity) int32 array (DOLFINx 0.9 traps, SIGFPE, instead),
     with as many columns as the nodes of one entity: vertex 1, facet order + 1, cell."""
-    from fvk_dolfinx.geometry import disc
-
     msh = disc(MPI.COMM_WORLD, radius=1.0, h=0.5, order=order).mesh
     tdim = msh.topology.dim
     for dim in range(tdim + 1):
@@ -130,12 +129,9 @@ def test_entities_to_geometry_with_boundary_on_some_ranks_only():
                     reason="the trap is a DOLFINx 0.9 defect; the partitioner callback is 0.9's")
 def test_a_rank_without_boundary_facets():
     """Under mpirun -n 2 the last rank takes the cells of the middle of the square alone, so it
-    holds no boundary facet: the package's boundary queries (the site checks of cases, the
-    segments of forces) run there, and agree with the serial answers."""
-    import types
-
-    from fvk_dolfinx import cases, forces
-
+    holds no boundary facet: the package's boundary queries (the distance to the boundary of
+    the site checks of cases, the boundary segments) run there, and agree with the serial
+    answers."""
     n = 6
 
     def partitioner(_comm, nparts, _cell_types, cells):  # DOLFINx 0.9's callback
@@ -151,6 +147,35 @@ def test_a_rank_without_boundary_facets():
     if comm.size > 1:
         assert (len(facets) == 0) == (comm.rank == comm.size - 1)
     assert comm.allreduce(len(facets), op=MPI.SUM) == 4 * n
-    assert forces._boundary_segments(msh).shape == (4 * n, 2, 2)
-    geo = types.SimpleNamespace(mesh=msh)
-    assert cases._mesh_boundary_distance(geo, (0.5, 0.4)) == pytest.approx(0.4)
+    assert utils.boundary_segments(msh)[0].shape == (4 * n, 2, 2)
+    assert boundary_distance(msh, (0.5, 0.4)) == pytest.approx(0.4)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_geometry_dofmap_and_coordinate_map(order):
+    """One row of geometry nodes per cell (3 or 6 on triangles), the coordinate map's degree the
+    mesh's order, and the nodes of a cell are where the coordinate map puts them."""
+    msh = disc(MPI.COMM_WORLD, radius=1.0, h=0.5, order=order).mesh
+    dofmap = compat.geometry_dofmap(msh)
+    n_cells = msh.topology.index_map(2).size_local + msh.topology.index_map(2).num_ghosts
+    assert dofmap.shape == (n_cells, 3 * order)
+    assert compat.coordinate_degree(msh) == compat.coordinate_map(msh).degree == order
+    assert dofmap.max() < len(msh.geometry.x)
+
+
+def test_serial_refinement_with_parents_and_tags():
+    """Refining every edge of a serial mesh splits each triangle in four; the parent of each new
+    cell and the transferred cell tags agree (a tag per parent cell, its index)."""
+    msh = mesh.create_unit_square(MPI.COMM_SELF, 2, 2)
+    msh.topology.create_entities(1)
+    n_edges = msh.topology.index_map(1).size_local
+    fine, parent, parent_facet = compat.refine_serial(msh, np.arange(n_edges, dtype=np.int32))
+    n_cells = msh.topology.index_map(2).size_local
+    assert fine.topology.index_map(2).size_local == 4 * n_cells
+    assert len(parent) == 4 * n_cells and len(parent_facet) == 3 * 4 * n_cells
+    cells = np.arange(n_cells, dtype=np.int32)
+    tags = mesh.meshtags(msh, 2, cells, cells)
+    fine.topology.create_entities(1)
+    moved = compat.transfer_tags(tags, fine, parent)
+    assert len(moved.indices) == 4 * n_cells
+    assert np.array_equal(np.bincount(moved.values), np.full(n_cells, 4))

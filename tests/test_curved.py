@@ -152,7 +152,7 @@ def test_point_source_through_curved_pullback():
     cell = int(msh.topology.connectivity(1, 2).links(boundary[0])[0])
     msh.topology.create_connectivity(2, 1)
     local = list(msh.topology.connectivity(2, 1).links(cell)).index(boundary[0])
-    nodes = msh.geometry.x[msh.geometry.dofmap[cell], :2]
+    nodes = msh.geometry.x[compat.geometry_dofmap(msh)[cell], :2]
     # Near the curved edge's midpoint node (3 + local edge), inside the bulge that the straight
     # triangle misses; the opposite vertex is node `local`.
     x = 0.97 * nodes[3 + local] + 0.03 * nodes[local]

@@ -14,6 +14,7 @@ import gmsh
 import numpy as np
 import pytest
 
+from fvk_dolfinx import compat
 from fvk_dolfinx import geometry as g
 from fvk_dolfinx.geometry import Circle, Polyline, Segment
 
@@ -37,7 +38,7 @@ def _vertex_coordinates(mesh):
     c_to_v = mesh.topology.connectivity(2, 0).array.reshape(-1, 3)
     vertex_map = mesh.topology.index_map(0)
     nodes = np.zeros(vertex_map.size_local + vertex_map.num_ghosts, int)
-    nodes[c_to_v] = mesh.geometry.dofmap[:, :3]
+    nodes[c_to_v] = compat.geometry_dofmap(mesh)[:, :3]
     return mesh.geometry.x[nodes]
 
 
@@ -75,7 +76,7 @@ def test_paper_points_are_owned_vertices(comm, case):
         assert _sum(comm, int(local >= 0)) == 1, f"{name} must be found on exactly one rank"
         if comm.rank == owner:
             assert local < geo.mesh.topology.index_map(0).size_local
-            coords = g._owned_vertex_coordinates(geo.mesh)[local]
+            coords = g.owned_vertex_coordinates(geo.mesh)[local]
             assert np.linalg.norm(coords - x) <= 10 * EPS
     assert np.allclose(geo.points["centre"], [1, 1, 0], atol=0)
 

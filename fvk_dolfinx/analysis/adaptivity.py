@@ -1,5 +1,5 @@
 """Meshes graded to the defects: an a-posteriori indicator, Dörfler marking, refinement that
-keeps the Geometry's tags and names (straight or curved), and the mark-and-refine loop.
+keeps the Geometry's tags and names, and the mark-and-refine loop.
 
 The indicator (:func:`indicator`) is residual based, for the mixed C0 interior penalty (CIP)
 problem of :mod:`fvk_dolfinx.plate`. Each equation is measured in its own energy norm,
@@ -42,13 +42,9 @@ included, which the energy indicator has to leave out). On edge1 its signed sum 
 3-7 % of the true error of max|w| (tests/test_adaptivity.py), where the residual indicator,
 dominated by the dislocation core's non-converging energy, marks only the core.
 
-Refinement (:func:`refine_geometry`) gathers the mesh on rank 0, bisects the marked cells with
-dolfinx's (serial) Plaza refinement, and distributes the refined mesh again (ghosted by shared
-facets, as every Geometry). Cell and facet tags follow their parent cells and facets
-(``transfer_meshtag`` is serial only in DOLFINx 0.9, hence the gather), named points stay vertices
-(refinement only adds vertices). A curved (order-2) mesh is refined through its straight
-skeleton: every node of a child cell is placed by its parent's quadratic map, so that new
-boundary vertices and the children's edge midpoints lie on the curved parent edges.
+Refinement is :func:`fvk_dolfinx.geometry.refine_geometry` (tags and names kept, curved
+meshes through their straight skeleton); :func:`adapt` solves, estimates, marks and
+refines in turn.
 """
 
 from __future__ import annotations
@@ -58,21 +54,21 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from mpi4py import MPI
-
-import basix.ufl
 import dolfinx
 import numpy as np
 import ufl
 from dolfinx import fem
+from dolfinx.fem.petsc import set_bc
 
 from fvk_dolfinx import compat, energy
-from fvk_dolfinx.geometry import Geometry, _make_geometry
-from fvk_dolfinx.point_sources import PointSource, _global_counts, _owned_cells_containing
+from fvk_dolfinx.geometry import Geometry, refine_geometry
+from fvk_dolfinx.plate import FvKPlate
+from fvk_dolfinx.point_sources import PointSource
+from fvk_dolfinx.state import FvKState
+from fvk_dolfinx.utils import global_max, global_sum
 
-__all__ = ["AdaptStep", "INDICATORS", "adapt", "circle_projection",
-           "dorfler_mark", "dual_solution", "indicator", "refine_case", "refine_geometry",
-           "total", "transfer_state"]
+__all__ = ["INDICATORS", "AdaptStep", "adapt", "cell_values", "dorfler_mark", "dual_solution",
+           "indicator", "total", "transfer_state"]
 
 # "residual": eta_K in the energy norm; "residual_h1": the same times h_K, an H1-type weighting
 # (duality: the H1 error of a fourth-order problem is locally h times its energy error);
@@ -133,10 +129,32 @@ def _boundary_terms(plate, w, phi, flux, h, n, v):
     return terms
 
 
-def _cell_values(f: fem.Function) -> np.ndarray:
-    """Values of a DG0 Function per owned cell (in cell order, whatever the dof order)."""
-    n_owned = f.function_space.mesh.topology.index_map(2).size_local
-    return f.x.array[f.function_space.dofmap.list[:n_owned, 0]]
+def _owned_cell_dofs(V: fem.FunctionSpace) -> np.ndarray:
+    """The dof of each owned cell of a DG0 space, in cell order (whatever the dof order)."""
+    return V.dofmap.list[: V.mesh.topology.index_map(V.mesh.topology.dim).size_local, 0]
+
+
+def cell_values(f: fem.Function) -> np.ndarray:
+    """Values of a DG0 Function per owned cell, in cell order (as :func:`dorfler_mark`'s
+    indices)."""
+    return f.x.array[_owned_cell_dofs(f.function_space)]
+
+
+def _point_shares(mesh, points: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """For each point, the owned cells that hold it and each one's share of it (one over the
+    global number of cells holding it): the cells and weights of a
+    :class:`~fvk_dolfinx.point_sources.PointSource`, read off the unit source in DG0 (whose
+    basis is 1 in its cell), so that curved cells are tested exactly as the sources are."""
+    DG0 = fem.functionspace(mesh, ("DG", 0))
+    dofs = _owned_cell_dofs(DG0)
+    out = []
+    for point in points:
+        vec = PointSource(DG0, point[None, :], values=[1.0]).vector()
+        share = vec.getArray(readonly=True)[dofs]
+        vec.destroy()
+        cells = np.flatnonzero(share).astype(np.int32)
+        out.append((cells, share[cells]))
+    return out
 
 
 def _point_terms(plate, eta2: np.ndarray, h: np.ndarray) -> None:
@@ -145,19 +163,17 @@ def _point_terms(plate, eta2: np.ndarray, h: np.ndarray) -> None:
     stiffness = {0: plate.material.D, 1: 1.0 / plate.material.E}
     for source in plate.point_sources:
         field_index = source.V.component()[0]
-        cells = _owned_cells_containing(plate.mesh, source.points)
-        for c, point_cells in zip(source.values, cells):
-            for cell in point_cells:
-                eta2[cell] += h[cell] ** 2 / stiffness[field_index] * c**2
+        shares = _point_shares(plate.mesh, source.points)
+        for c, (cells, _) in zip(source.values, shares):
+            eta2[cells] += h[cells] ** 2 / stiffness[field_index] * c**2
 
 
 def _per_cell(plate, form_of) -> np.ndarray:
     """Values per owned cell of a form linear in a DG0 test function, ``form_of(v)``."""
-    v = ufl.TestFunction(fem.functionspace(plate.mesh, ("DG", 0)))
-    vec = fem.assemble_vector(fem.form(form_of(v)))
+    V = fem.functionspace(plate.mesh, ("DG", 0))
+    vec = fem.assemble_vector(fem.form(form_of(ufl.TestFunction(V))))
     vec.scatter_reverse(dolfinx.la.InsertMode.add)
-    return vec.array[v.ufl_function_space().dofmap.list[
-        : plate.mesh.topology.index_map(2).size_local, 0]]
+    return vec.array[_owned_cell_dofs(V)]
 
 
 def _residual_values(plate, fields, residuals, fluxes) -> np.ndarray:
@@ -184,13 +200,11 @@ def _primal_values(plate, state) -> np.ndarray:
     # The point values scale with the strength lam of the state.
     lam = plate.lam if state is None else state.lam
     points = np.zeros(len(values))
-    _point_terms(plate, points, _cell_values(plate.cell_size))
+    _point_terms(plate, points, cell_values(plate.cell_size))
     return values + lam**2 * points
 
 
 def _as_state(plate, state):
-    from fvk_dolfinx.state import FvKState
-
     return FvKState(plate, plate.u, plate.lam) if state is None else state
 
 
@@ -198,8 +212,6 @@ def dual_solution(plate, state, point, sign: float = 1.0) -> fem.Function:
     """The dual (adjoint) state z of the goal ``sign * w(point)``: ``J(u)^T z = sign
     delta_point`` on w's rows, with J Newton's Jacobian at the state (symmetric: the Hessian of
     Pi) and its Dirichlet rows; one factorisation (collective)."""
-    from dolfinx.fem.petsc import set_bc
-
     state = _as_state(plate, state)
     J = plate.create_jacobian()
     plate.jacobian(state.u.x.petsc_vec, state.lam, J)
@@ -237,8 +249,6 @@ def _into(u: fem.Function, plate) -> fem.Function:
 
 def _enriched(plate):
     """The same plate one polynomial degree higher (the dual's space of the weights)."""
-    from fvk_dolfinx.plate import FvKPlate
-
     return FvKPlate(plate.geometry, plate.material, plate.defects, edges=plate.edge_kinds,
                     pins=plate.pins, degree=plate.degree + 1, strength=plate.lam,
                     petsc_options=plate.petsc_options,
@@ -268,18 +278,14 @@ def _goal_values(plate, state) -> tuple[np.ndarray, float]:
         values = _per_cell(plate, lambda v0: ufl.replace(residual, {v: weight * v0}))
         for source in plate.point_sources:
             index = source.V.component()[0]
-            cells = _owned_cells_containing(plate.mesh, source.points)
-            counts = _global_counts(plate.comm, cells)
-            for k, point_cells in enumerate(cells):
+            for k, (cells, share) in enumerate(_point_shares(plate.mesh, source.points)):
                 one = PointSource(rich.W.sub(index), source.points[k:k + 1],
                                   values=state.lam * source.values[k:k + 1],
                                   gradients=state.lam * source.gradients[k:k + 1])
-                share = one.evaluate(weight) / counts[k]
-                for cell in point_cells:
-                    values[cell] += share
+                values[cells] += one.evaluate(weight) * share
     finally:
         rich.destroy()
-    estimate = -plate.comm.allreduce(float(values.sum()), op=MPI.SUM)
+    estimate = -global_sum(plate.comm, float(values.sum()))
     return np.abs(values), estimate
 
 
@@ -311,7 +317,7 @@ def indicator(plate, state=None, kind: str = "residual") -> fem.Function:
     else:
         values = _primal_values(plate, state)
         if kind == "residual_h1":
-            values *= _cell_values(plate.cell_size) ** 2
+            values *= cell_values(plate.cell_size) ** 2
     DG0 = fem.functionspace(plate.mesh, ("DG", 0))
     eta2 = fem.Function(DG0, name="eta_goal" if kind == "max_deflection" else "eta2")
     eta2.x.array[DG0.dofmap.list[: len(values), 0]] = values
@@ -327,7 +333,7 @@ def total(eta2: fem.Function) -> float:
     error, above the signed ``estimate`` by the cancellations between cells)."""
     n_owned = eta2.function_space.dofmap.index_map.size_local
     comm = eta2.function_space.mesh.comm
-    s = comm.allreduce(float(eta2.x.array[:n_owned].sum()), op=MPI.SUM)
+    s = global_sum(comm, float(eta2.x.array[:n_owned].sum()))
     return float(s if eta2.name == "eta_goal" else np.sqrt(s))
 
 
@@ -342,243 +348,16 @@ def dorfler_mark(eta2: fem.Function, fraction: float) -> np.ndarray:
         raise ValueError(f"fraction = {fraction!r} is not allowed; Dörfler's parameter must be "
                          "in (0, 1]")
     comm = eta2.function_space.mesh.comm
-    values = np.maximum(_cell_values(eta2), 0.0)  # per owned cell
-    goal = fraction * comm.allreduce(float(values.sum()), op=MPI.SUM)
-    lo, hi = 0.0, comm.allreduce(float(values.max(initial=0.0)), op=MPI.MAX)
+    values = np.maximum(cell_values(eta2), 0.0)  # per owned cell
+    goal = fraction * global_sum(comm, float(values.sum()))
+    lo, hi = 0.0, global_max(comm, float(values.max(initial=0.0)))
     for _ in range(60):  # invariant: marking eta2 >= lo reaches the goal
         mid = 0.5 * (lo + hi)
-        if comm.allreduce(float(values[values >= mid].sum()), op=MPI.SUM) >= goal:
+        if global_sum(comm, float(values[values >= mid].sum())) >= goal:
             lo = mid
         else:
             hi = mid
     return np.flatnonzero(values >= lo).astype(np.int32)
-
-
-# --- refinement -------------------------------------------------------------------------------
-
-
-def _coordinate_mesh(order: int) -> ufl.Mesh:
-    return ufl.Mesh(basix.ufl.element("Lagrange", "triangle", order, shape=(2,)))
-
-
-def _gather(geometry: Geometry, marked: np.ndarray):
-    """Rank 0: the global cells (vertex ids, node coordinates, tag, marker) and tagged facets."""
-    msh = geometry.mesh
-    tdim = msh.topology.dim
-    n_owned = msh.topology.index_map(tdim).size_local
-    gids = msh.geometry.input_global_indices
-    nodes = msh.geometry.dofmap[:n_owned]
-    tag = np.full(n_owned, -1, dtype=np.int32)
-    ct = geometry.cell_tags
-    if ct is not None:
-        keep = ct.indices < n_owned
-        tag[ct.indices[keep]] = ct.values[keep]
-    flag = np.zeros(n_owned, dtype=bool)
-    flag[marked] = True
-    ft = geometry.facet_tags
-    n_owned_f = msh.topology.index_map(tdim - 1).size_local
-    keep = ft.indices < n_owned_f
-    fnodes = compat.entities_to_geometry(msh, 1, ft.indices[keep])[:, :2]
-    local = (gids[nodes[:, :3]], msh.geometry.x[nodes][:, :, :2], tag, flag,
-             np.sort(gids[fnodes], axis=1), ft.values[keep])
-    parts = msh.comm.gather(local, root=0)
-    if msh.comm.rank != 0:
-        return None
-    return tuple(np.concatenate([p[i] for p in parts]) for i in range(6))
-
-
-def _serial_mesh(vertex_ids, coords):
-    """The straight (P1) skeleton on COMM_SELF, and the input cell of each of its cells."""
-    ids, cells = np.unique(vertex_ids, return_inverse=True)
-    cells = cells.reshape(-1, 3).astype(np.int64)
-    x = np.zeros((len(ids), 2))
-    x[cells.ravel()] = coords[:, :3].reshape(-1, 2)
-    skeleton = dolfinx.mesh.create_mesh(MPI.COMM_SELF, cells, x=x, e=_coordinate_mesh(1))
-    return skeleton, ids
-
-
-def _serial_tags(skeleton, ids, cell_tag, facet_keys, facet_values):
-    """Cell and facet MeshTags of the serial skeleton from the gathered data."""
-    tdim = 2
-    input_cell = skeleton.topology.original_cell_index
-    n = len(input_cell)
-    have = cell_tag[input_cell] >= 0
-    ct = dolfinx.mesh.meshtags(skeleton, tdim, np.arange(n, dtype=np.int32)[have],
-                               cell_tag[input_cell][have])
-    skeleton.topology.create_entities(tdim - 1)
-    skeleton.topology.create_connectivity(tdim - 1, tdim)
-    nf = skeleton.topology.index_map(tdim - 1).size_local
-    fnodes = compat.entities_to_geometry(skeleton, 1, np.arange(nf, dtype=np.int32))
-    # skeleton node -> its input node i -> the gathered (global) vertex id ids[i]
-    keys = np.sort(ids[skeleton.geometry.input_global_indices[fnodes]], axis=1)
-    base = int(ids.max()) + 1  # a facet's key: its two vertex ids as one integer
-    code, tagged = keys[:, 0] * base + keys[:, 1], facet_keys[:, 0] * base + facet_keys[:, 1]
-    order = np.argsort(tagged)
-    pos = np.minimum(np.searchsorted(tagged[order], code), max(len(tagged) - 1, 0))
-    found = np.flatnonzero(tagged[order][pos] == code) if len(tagged) else np.zeros(0, int)
-    ft = dolfinx.mesh.meshtags(skeleton, tdim - 1, found.astype(np.int32),
-                               facet_values[order][pos[found]].astype(np.int32))
-    return ct, ft
-
-
-def _curved_nodes(skeleton, fine, parent, parent_nodes) -> tuple[np.ndarray, np.ndarray]:
-    """Order-2 cells (DOLFINx node order) and node coordinates of the refined mesh.
-
-    Each child node (vertex or edge midpoint of the straight child) is placed by the quadratic
-    map of its parent cell, evaluated at the node's reference coordinates in the straight parent.
-    """
-    element = basix.create_element(basix.ElementFamily.P, basix.CellType.triangle, 2,
-                                   basix.LagrangeVariant.equispaced)
-    fine.topology.create_entities(1)
-    c2e = fine.topology.connectivity(2, 1)
-    n_cells = fine.topology.index_map(2).size_local
-    n_vertices = len(fine.geometry.x)
-    xc = fine.geometry.x[fine.geometry.dofmap][:, :, :2]  # (cells, 3, 2) straight children
-    mid = 0.5 * (xc[:, [1, 0, 0]] + xc[:, [2, 2, 1]])  # midpoints of edges (1,2), (0,2), (0,1)
-    straight = np.concatenate([xc, mid], axis=1)  # (cells, 6, 2)
-    p = parent_nodes[parent]  # (cells, 6, 2): the curved parents' nodes
-    x0, e1, e2 = p[:, 0], p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]  # straight parents
-    J = np.stack([e1, e2], axis=2)  # (cells, 2, 2)
-    X = np.linalg.solve(J[:, None], (straight - x0[:, None])[..., None])[..., 0]
-    phi = element.tabulate(0, X.reshape(-1, 2))[0, :, :, 0].reshape(n_cells, 6, 6)
-    curved = np.einsum("cqk,ckd->cqd", phi, p)
-    edges = c2e.array.reshape(n_cells, 3)
-    cells = np.concatenate([fine.geometry.dofmap, n_vertices + edges], axis=1).astype(np.int64)
-    x = np.zeros((n_vertices + fine.topology.index_map(1).size_local, 2))
-    x[cells.ravel()] = curved.reshape(-1, 2)
-    return cells, x
-
-
-def _project_boundary(fine, cells, x, order, boundary) -> None:
-    """Move the refined mesh's boundary nodes (vertices, and midpoints if curved) by
-    ``boundary`` (x (n, 2) -> points on the true boundary), in place."""
-    fine.topology.create_connectivity(1, 2)
-    exterior = dolfinx.mesh.exterior_facet_indices(fine.topology)
-    nodes = [compat.entities_to_geometry(fine, 1, exterior).ravel()]
-    if order == 2:
-        e_of, c2e = fine.topology.connectivity(1, 2), fine.topology.connectivity(2, 1)
-        for f in exterior:
-            c = e_of.links(f)[0]
-            nodes.append(cells[c, 3 + list(c2e.links(c)).index(f)].reshape(1))
-    nodes = np.unique(np.concatenate(nodes))
-    x[nodes] = np.asarray(boundary(x[nodes]), dtype=float).reshape(-1, 2)
-
-
-def circle_projection(centre=(0.0, 0.0), radius: float = 1.0) -> Callable:
-    """The ``boundary`` map of :func:`refine_geometry` for a disc: radial projection."""
-    c = np.asarray(centre, dtype=float)[:2]
-
-    def project(x):
-        d = x - c
-        return c + radius * d / np.linalg.norm(d, axis=1)[:, None]
-
-    return project
-
-
-def _refine_on_root(data, order, boundary=None):
-    """Rank 0: the refined mesh as (cells, x, cell tags per cell, tagged facets' nodes, values)."""
-    vertex_ids, coords, cell_tag, flag, facet_keys, facet_values = data
-    skeleton, ids = _serial_mesh(vertex_ids, coords)
-    ct, ft = _serial_tags(skeleton, ids, cell_tag, facet_keys, facet_values)
-    input_cell = skeleton.topology.original_cell_index
-    skeleton.topology.create_entities(1)
-    c2e = skeleton.topology.connectivity(2, 1)
-    marked = np.flatnonzero(flag[input_cell])
-    edges = np.unique(c2e.array.reshape(-1, 3)[marked].ravel())
-    fine, parent, parent_facet = dolfinx.mesh.refine(
-        skeleton, edges.astype(np.int32), partitioner=None,
-        option=dolfinx.mesh.RefinementOption.parent_cell_and_facet)
-    fine.topology.create_entities(1)
-    ct1 = dolfinx.mesh.transfer_meshtag(ct, fine, parent)
-    ct1_values = np.full(fine.topology.index_map(2).size_local, -1, dtype=np.int32)
-    ct1_values[ct1.indices] = ct1.values
-    ft1 = dolfinx.mesh.transfer_meshtag(ft, fine, parent, parent_facet)
-    if order == 1:
-        cells, x = fine.geometry.dofmap.astype(np.int64), fine.geometry.x[:, :2]
-    else:
-        # refine's parent array is in the order of the cells before create_mesh reordered them
-        # (transfer_meshtag accounts for it): index it by the refined cells' input order.
-        parent = parent[fine.topology.original_cell_index]
-        cells, x = _curved_nodes(skeleton, fine, parent, coords[input_cell])
-    if boundary is not None:
-        x = np.array(x, dtype=float)
-        _project_boundary(fine, cells, x, order, boundary)
-    fine.topology.create_connectivity(1, 2)
-    fnodes = compat.entities_to_geometry(fine, 1, ft1.indices)  # vertex nodes (P1 skeleton)
-    if order == 2:
-        e_of = fine.topology.connectivity(1, 2)
-        c2e = fine.topology.connectivity(2, 1)
-        mids = []
-        for f in ft1.indices:
-            c = e_of.links(f)[0]
-            mids.append(cells[c, 3 + list(c2e.links(c)).index(f)])
-        fnodes = np.column_stack([fnodes, np.array(mids, dtype=np.int64).reshape(-1)])
-    return cells, x, ct1_values, fnodes.astype(np.int64), ft1.values.astype(np.int32)
-
-
-def _distribute(comm, order, root_data):
-    """Every rank: the refined mesh distributed (shared-facet ghosts) with its tags."""
-    nn = 3 if order == 1 else 6
-    if comm.rank == 0:
-        cells, x, cell_values, fnodes, fvalues = root_data
-    else:
-        cells, x = np.zeros((0, nn), np.int64), np.zeros((0, 2))
-        cell_values, fvalues = np.zeros(0, np.int32), np.zeros(0, np.int32)
-        fnodes = np.zeros((0, nn // 2), np.int64)
-    # Keywords: 0.11 swapped the positions of x and e.
-    mesh = dolfinx.mesh.create_mesh(comm, cells, x=x, e=_coordinate_mesh(order),
-                                    partitioner=compat.shared_facet_partitioner())
-    tagged = cell_values >= 0
-    tags = []
-    for dim, entities, values in ((2, cells[tagged], cell_values[tagged]), (1, fnodes, fvalues)):
-        local, local_values = dolfinx.io.distribute_entity_data(mesh, dim, entities, values)
-        mesh.topology.create_connectivity(dim, 0)
-        mesh.topology.create_connectivity(dim, 2)
-        tags.append(dolfinx.mesh.meshtags_from_entities(
-            mesh, dim, dolfinx.graph.adjacencylist(local), local_values.astype(np.int32)))
-    return mesh, tags[0], tags[1]
-
-
-def refine_geometry(geometry: Geometry, marked: np.ndarray | None = None,
-                    boundary: Callable | None = None) -> Geometry:
-    """The Geometry with the marked cells bisected (all cells if None), tags and names kept.
-
-    Args:
-        geometry: a :class:`fvk_dolfinx.geometry.Geometry`, order 1 or 2.
-        marked: local indices of owned cells to refine (e.g. from :func:`dorfler_mark`); the
-            Plaza algorithm refines their edges and closes the refinement conformingly.
-        boundary: optional map ``x (n, 2) -> (n, 2)`` onto the true boundary (e.g.
-            :func:`circle_projection`): the boundary nodes of the refined mesh are moved by it,
-            so that refinement also refines the boundary's geometry (without it, new boundary
-            nodes stay on the coarse mesh's boundary: the geometric error stays that of the
-            first mesh).
-
-    Returns:
-        A new Geometry (distributed again, ghosted by shared facets) with the same regions,
-        edges, curves and points (still vertices). Collective.
-    """
-    msh = geometry.mesh
-    order = msh.geometry.cmap.degree
-    if order not in (1, 2):
-        raise ValueError(f"refine_geometry: geometric order {order} is not supported (1 or 2)")
-    n_owned = msh.topology.index_map(msh.topology.dim).size_local
-    marked = np.arange(n_owned, dtype=np.int32) if marked is None else np.asarray(marked)
-    if len(marked) and (marked.min() < 0 or marked.max() >= n_owned):
-        raise ValueError(f"marked cells must be owned local cells in [0, {n_owned})")
-    data = _gather(geometry, marked)
-    root, error = None, None
-    if msh.comm.rank == 0:
-        try:
-            root = _refine_on_root(data, order, boundary)
-        except Exception as e:  # raised on every rank below, not left waiting in create_mesh
-            error = f"{type(e).__name__}: {e}"
-    error = msh.comm.bcast(error, root=0)
-    if error is not None:
-        raise RuntimeError(f"refine_geometry: the refinement on rank 0 failed: {error}")
-    mesh, cell_tags, facet_tags = _distribute(msh.comm, order, root)
-    meta = {"regions": dict(geometry.regions), "edges": dict(geometry.edges),
-            "curves": dict(geometry.curves), "points": dict(geometry.points)}
-    return _make_geometry(msh.comm, mesh, cell_tags, facet_tags, meta)
 
 
 # --- state transfer and the loop ---------------------------------------------------------------
@@ -691,25 +470,3 @@ def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction:
         step.seconds += time.perf_counter() - t1
         start = state
     return out
-
-
-def refine_case(case, geometry: Geometry, plate, state, log: Callable | None = None):
-    """The ``[refinement]`` table of a case: from its solved (plate, state) on the case's mesh,
-    mark and refine ``steps - 1`` times (Newton from the transferred state on each new mesh);
-    returns the last (geometry, plate, state) and the steps' rows (unknowns, cells, eta,
-    seconds). A disc's boundary nodes are projected onto its circle (curved or straight mesh).
-    """
-    from fvk_dolfinx.cases import build_plate
-
-    spec = case.refinement
-    boundary = None
-    if case.geometry["builder"] == "disc":
-        boundary = circle_projection(case.geometry.get("centre", (0.0, 0.0)),
-                                     case.geometry.get("radius", 1.0))
-    steps = adapt(geometry, lambda g: build_plate(case, g), steps=spec["steps"],
-                  fraction=spec["fraction"], max_dofs=spec["max_dofs"], kind=spec["indicator"],
-                  boundary=boundary, log=log, first=(plate, state))
-    rows = [{"dofs": s.dofs, "cells": s.cells, "eta": s.eta, "seconds": s.seconds}
-            for s in steps]
-    last = steps[-1]
-    return last.geometry, last.plate, last.state, rows
