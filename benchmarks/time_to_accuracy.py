@@ -13,8 +13,8 @@ Cases:
   between nodes, 0.29 below the dislocation) and the energy released by buckling
   (Pi_flat - Pi_buckled), relative to a reference computed in the same run: goal-oriented
   adaptive P3 ("max_deflection") from h 0.1 up to 2e5 unknowns (164318 in the recorded run),
-  whose last two meshes give its uncertainty. The adaptive runs use the goal-oriented indicator (the energy-norm
-  one marks only the dislocation core, whose log-divergent stress never stops dominating).
+  whose last two meshes give its uncertainty. The adaptive runs use the goal-oriented
+  indicator (the energy-norm one marks only the dislocation core, whose log-divergent stress never stops dominating).
 
 Usage (from the checkout): ``./fvk-env python3 benchmarks/time_to_accuracy.py [--quick]
 [--png FILE]``. Each method is run as a sequence of meshes; a target is "reached" at the first
@@ -35,10 +35,10 @@ import numpy as np
 import ufl
 from dolfinx import fem
 
-from fvk_dolfinx.adaptivity import adapt, circle_projection
+from fvk_dolfinx.analysis.adaptivity import adapt
 from fvk_dolfinx.analysis.buckling import buckled_state
 from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination
-from fvk_dolfinx.geometry import disc, rectangle
+from fvk_dolfinx.geometry import circle_projection, disc, rectangle
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
 

@@ -176,6 +176,7 @@ def collapse(space):
     return V, dofs
 
 
+# --- mesh geometry and refinement ------------------------------------------------------------
 def coordinate_map(msh):
     """The mesh's coordinate element (its one cell type's): ``geometry.cmaps[0]`` from 0.11,
     ``geometry.cmap`` before (deprecated in 0.11)."""
@@ -184,7 +185,7 @@ def coordinate_map(msh):
     return msh.geometry.cmap
 
 
-def coordinate_element_degree(msh) -> int:
+def coordinate_degree(msh) -> int:
     """The polynomial degree of the mesh's coordinate map (1: straight cells, 2: curved)."""
     return int(coordinate_map(msh).degree)
 
@@ -202,3 +203,20 @@ def pull_back(msh, points, cell_nodes) -> np.ndarray:
     coordinates are ``cell_nodes`` (nodes, gdim); Newton on the map for curved cells."""
     return coordinate_map(msh).pull_back(np.ascontiguousarray(points, dtype=np.float64),
                                          np.ascontiguousarray(cell_nodes, dtype=np.float64))
+
+
+def refine_serial(msh, edges: np.ndarray):
+    """Plaza refinement of the marked ``edges`` without redistributing the cells: (refined mesh,
+    parent cell of each refined cell, parent facet index of each refined cell's facets).
+
+    The signature is that of 0.9 and 0.11 alike; it lives here because refinement's options and
+    defaults changed between them (0.11: an identity partitioner by default, 0.9 a new
+    partition), so only this spelling, ``partitioner=None``, means the same in both."""
+    return dolfinx.mesh.refine(msh, edges, partitioner=None,
+                               option=dolfinx.mesh.RefinementOption.parent_cell_and_facet)
+
+
+def transfer_tags(tags, fine, parent_cell: np.ndarray, parent_facet: np.ndarray | None = None):
+    """Cell tags (or, given ``parent_facet``, facet tags) of a coarse mesh on its refinement
+    (:func:`refine_serial`); 0.9 does it on a serial mesh only."""
+    return dolfinx.mesh.transfer_meshtag(tags, fine, parent_cell, parent_facet)

@@ -96,7 +96,7 @@ def _check_arguments(geometry, material, defects, degree, beta) -> float:
     for d in defects:
         if not isinstance(d, Defect):
             raise TypeError(f"unknown defect {d!r}: use the classes of fvk_dolfinx.defects")
-    order = compat.coordinate_element_degree(geometry.mesh)
+    order = compat.coordinate_degree(geometry.mesh)
     if order not in (1, 2):
         raise ValueError(f"a mesh of geometric order {order} is not supported: the point "
                          "sources pull back through triangles of order 1 or 2; build with "

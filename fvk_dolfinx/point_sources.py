@@ -97,7 +97,7 @@ def _check_space(V: dolfinx.fem.FunctionSpace) -> None:
         raise NotImplementedError(
             f"PointSource needs a triangle mesh, got {mesh.topology.cell_type}"
         )
-    degree = compat.coordinate_element_degree(mesh)
+    degree = compat.coordinate_degree(mesh)
     if degree not in (1, 2):
         raise NotImplementedError(
             "PointSource pulls points back through triangles of geometric degree 1 or 2; "
@@ -114,7 +114,7 @@ def owned_cells_containing_exactly(mesh: dolfinx.mesh.Mesh, points) -> list[np.n
     The global number of cells found per point is ``utils.points_found(comm, cells)``.
     """
     cells = owned_cells_containing(mesh, points)
-    if compat.coordinate_element_degree(mesh) == 1:
+    if compat.coordinate_degree(mesh) == 1:
         return cells
     # dolfinx tests curved cells against the convex hull of their nodes: keep only the cells
     # whose (Newton) pull-back of the point lies in the reference triangle.
@@ -137,7 +137,7 @@ def _cell_map(mesh: dolfinx.mesh.Mesh, cell: int, x: np.ndarray) -> tuple[np.nda
     pull-back of the coordinate map, and J is the map's derivative at X (it varies in the cell).
     """
     nodes = mesh.geometry.x[compat.geometry_dofmap(mesh)[cell], :_GDIM]
-    if compat.coordinate_element_degree(mesh) == 1:
+    if compat.coordinate_degree(mesh) == 1:
         # basix reference triangle (0,0), (1,0), (0,1): columns are the edge vectors from x0
         J = np.column_stack((nodes[1] - nodes[0], nodes[2] - nodes[0]))
         return np.linalg.solve(J, x[:_GDIM] - nodes[0]), J

@@ -245,7 +245,7 @@ def _boundary_distances(mesh: dolfinx.mesh.Mesh, facet_tags, points: np.ndarray
     if len(segments):
         dist = point_segment_distances(points, segments)
         local, nearest = dist.min(axis=1), tags[dist.argmin(axis=1)]
-    if compat.coordinate_element_degree(mesh) > 1:  # curved facets: their chords are not enough
+    if compat.coordinate_degree(mesh) > 1:  # curved facets: their chords are not enough
         on, tag = _on_curved_boundary(mesh, facet_tags, points)
         local, nearest = np.where(on, 0.0, local), np.where(on, tag, nearest)
     gathered = mesh.comm.allgather((local, nearest))
