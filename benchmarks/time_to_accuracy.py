@@ -14,7 +14,8 @@ Cases:
   (Pi_flat - Pi_buckled), relative to a reference computed in the same run: goal-oriented
   adaptive P3 ("max_deflection") from h 0.1 up to 2e5 unknowns (164318 in the recorded run),
   whose last two meshes give its uncertainty. The adaptive runs use the goal-oriented
-  indicator (the energy-norm one marks only the dislocation core, whose log-divergent stress never stops dominating).
+  indicator (the energy-norm one marks only the dislocation core, whose log-divergent stress
+  never stops dominating).
 
 Usage (from the checkout): ``./fvk-env python3 benchmarks/time_to_accuracy.py [--quick]
 [--png FILE]``. Each method is run as a sequence of meshes; a target is "reached" at the first
