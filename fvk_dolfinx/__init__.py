@@ -4,6 +4,8 @@ from importlib.metadata import PackageNotFoundError, version
 
 from fvk_dolfinx import compat  # noqa: F401  (first: refuses an unsupported DOLFINx at once)
 from fvk_dolfinx.adaptivity import adapt, refine_geometry
+from fvk_dolfinx.analysis.deflated_continuation import deflated_continuation
+from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.defects import (
     BendingGrowth,
     DisclinationDensity,
@@ -19,7 +21,6 @@ from fvk_dolfinx.defects import (
     WedgeDisclination,
     core_refinement,
 )
-from fvk_dolfinx.equilibria import deflated_continuation, find_stable_state
 from fvk_dolfinx.forces import defect_forces, relax_defects
 from fvk_dolfinx.geometry import (
     Circle,
@@ -33,8 +34,8 @@ from fvk_dolfinx.geometry import (
     rectangle,
 )
 from fvk_dolfinx.material import Material
-from fvk_dolfinx.newton import NewtonError
 from fvk_dolfinx.plate import FvKPlate, SolveWarning
+from fvk_dolfinx.solvers.newton import NewtonError
 from fvk_dolfinx.state import FvKState, Profile
 
 try:

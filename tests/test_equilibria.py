@@ -23,10 +23,12 @@ import pytest
 import ufl
 
 from fvk_dolfinx import cases
-from fvk_dolfinx import equilibria as eq
+from fvk_dolfinx.analysis import deflated_continuation as dc
+from fvk_dolfinx.analysis import equilibria as eq
 from fvk_dolfinx.buckling import buckled_state, critical_strength, fix_mode_sign, flat_state
 from fvk_dolfinx.continuation import MumpsInertia, read_vec_state, write_vec_state
-from fvk_dolfinx.newton import NewtonError
+from fvk_dolfinx.solvers import deflation
+from fvk_dolfinx.solvers.newton import NewtonError
 from fvk_dolfinx.state import evaluate
 
 comm = MPI.COMM_WORLD
@@ -76,10 +78,10 @@ class IsolaProblem:
         self._mass = dolfinx.fem.form(du * v * ufl.dx)
         self._inertia = MumpsInertia(comm, "isola_inertia_")
 
-    def norm(self) -> eq.DeflationNorm:
+    def norm(self) -> deflation.DeflationNorm:
         M = dolfinx.fem.petsc.assemble_matrix(self._mass)
         M.assemble()
-        return eq.DeflationNorm(None, matrix=M)
+        return deflation.DeflationNorm(None, matrix=M)
 
     def create_state(self):
         x = self._u.x.petsc_vec.duplicate()
@@ -145,12 +147,12 @@ def test_deflated_newton_finds_every_root_then_fails():
     """From one guess, deflating each root found: all four roots at lam = 1, each a genuine
     solution of F = 0 (the undeflated residual), then a failure (there is no fifth)."""
     p, lam = IsolaProblem(comm), 1.0
-    d = eq.Deflation(p, norm=p.norm())
+    d = deflation.Deflation(p, norm=p.norm())
     guess = p.create_state()
     guess.set(-0.5)
     found = []
     for _ in range(6):
-        r = eq.deflated_newton(p, guess, lam, d, max_it=40)
+        r = deflation.deflated_newton(p, guess, lam, d, max_it=40)
         if not r.converged:
             break
         F = p.create_residual()
@@ -166,7 +168,7 @@ def test_deflated_step_is_newtons_step_on_the_deflated_residual():
     """Sherman-Morrison: the step d solves G'(x) d = -G(x) for G = M F, so along d the deflated
     residual falls as (1 - eps) G to first order (checked against G(x + eps d))."""
     p, lam = IsolaProblem(comm), 1.0
-    d = eq.Deflation(p, norm=p.norm())
+    d = deflation.Deflation(p, norm=p.norm())
     for value in (0.0, -1.0):  # two known roots (s = 1 and s = 0)
         k = p.create_state()
         k.set(value)
@@ -175,7 +177,7 @@ def test_deflated_step_is_newtons_step_on_the_deflated_residual():
     x.set(-0.3)
     with x.localForm() as loc:  # not constant: every component of the step matters
         loc.array[:] += 0.05 * np.sin(np.arange(len(loc.array)) + comm.rank)
-    step = eq.newton_direction(p, x, lam, d)
+    step = deflation.newton_direction(p, x, lam, d)
     F = p.create_residual()
 
     def G(y):
@@ -202,8 +204,8 @@ def test_deflated_continuation_finds_the_isola_and_resumes(mpi_tmp_path):
     guess = p.create_state()
     guess.set(0.0)
     kw = dict(initial=[guess], norm=p.norm(), repeat=1)
-    eq.deflated_continuation(p, lams[:5], mpi_tmp_path, "isola", **kw)
-    res = eq.deflated_continuation(p, lams, mpi_tmp_path, "isola", resume=True, **kw)
+    dc.deflated_continuation(p, lams[:5], mpi_tmp_path, "isola", **kw)
+    res = dc.deflated_continuation(p, lams, mpi_tmp_path, "isola", resume=True, **kw)
     for lam in lams:
         points = res.solutions_at(lam)
         got = sorted(pt.functionals["u_mean"] + lam for _, pt in points)
@@ -227,7 +229,7 @@ def test_deflated_continuation_resume_without_checkpoint_fails_on_every_rank(mpi
     guess = p.create_state()
     guess.set(0.0)
     with pytest.raises(ValueError, match=r"cannot resume from .*isola_checkpoint\.json"):
-        eq.deflated_continuation(p, [0.1, 0.3], mpi_tmp_path, "isola", initial=[guess],
+        dc.deflated_continuation(p, [0.1, 0.3], mpi_tmp_path, "isola", initial=[guess],
                                  norm=p.norm(), resume=True)
 
 
@@ -395,7 +397,7 @@ def test_deflated_continuation_of_edge1(mpi_tmp_path):
                      pins=("bottom_left", "bottom_right", "top_left"), strength=0.0)
     critical = critical_strength(plate, nev=4).strengths
     lams = list(np.linspace(0.0, 0.04, 6))
-    res = eq.deflated_continuation(plate, lams, mpi_tmp_path, "edge1")
+    res = dc.deflated_continuation(plate, lams, mpi_tmp_path, "edge1")
     flat = res.branches[0]
     assert flat.how == "w = Phi = 0" and flat.active
     located = [p.lam for p in flat.points if p.kind == "bifurcation"]

@@ -16,7 +16,7 @@ import pytest
 from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination
 from fvk_dolfinx.geometry import paper_plate
 from fvk_dolfinx.material import Material
-from fvk_dolfinx.newton import NewtonError
+from fvk_dolfinx.solvers.newton import NewtonError
 from fvk_dolfinx.plate import FvKPlate, SolveWarning
 
 CORNERS4 = ["bottom_left", "bottom_right", "top_left", "top_right"]
