@@ -27,11 +27,13 @@ import warnings
 
 from mpi4py import MPI
 
+from fvk_dolfinx.analysis.equilibria import buckling_mode
+from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.buckling import buckled_state, critical_strength
 from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination, core_refinement
-from fvk_dolfinx.equilibria import find_stable_state
 from fvk_dolfinx.geometry import rectangle
 from fvk_dolfinx.material import Material
+from fvk_dolfinx.solvers.newton import NewtonError
 
 E, D, NU = 40.0, 0.01, 0.3
 B = 0.025
@@ -76,9 +78,6 @@ def dislocation(comm, L, h, rc, degree) -> dict:
 def descend(plate, state, amplitude, rounds=4):
     """From an unstable state, Newton from it plus (both signs of) its softest unstable mode,
     keeping the stable result or the least unstable one of lowest energy."""
-    from fvk_dolfinx.equilibria import buckling_mode
-    from fvk_dolfinx.newton import NewtonError
-
     for _ in range(rounds):
         if state.stability == 0:
             return state

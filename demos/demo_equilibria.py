@@ -32,7 +32,7 @@ import time
 from mpi4py import MPI
 
 from fvk_dolfinx import cases
-from fvk_dolfinx import equilibria as eq
+from fvk_dolfinx.analysis import equilibria as eq
 from fvk_dolfinx.io import demo_parser, write_json
 from fvk_dolfinx.utils import rank0_print
 

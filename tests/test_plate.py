@@ -19,8 +19,8 @@ from fvk_dolfinx.defects import (
 from fvk_dolfinx.energy import bracket, hessian
 from fvk_dolfinx.geometry import Circle, Segment, disc, paper_plate, rectangle
 from fvk_dolfinx.material import Material
-from fvk_dolfinx.solvers.newton import NewtonError
 from fvk_dolfinx.plate import FvKPlate
+from fvk_dolfinx.solvers.newton import NewtonError
 
 CORNERS3 = ["bottom_left", "bottom_right", "top_left"]
 CORNERS4 = CORNERS3 + ["top_right"]

@@ -16,8 +16,8 @@ import pytest
 from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination
 from fvk_dolfinx.geometry import paper_plate
 from fvk_dolfinx.material import Material
-from fvk_dolfinx.solvers.newton import NewtonError
 from fvk_dolfinx.plate import FvKPlate, SolveWarning
+from fvk_dolfinx.solvers.newton import NewtonError
 
 CORNERS4 = ["bottom_left", "bottom_right", "top_left", "top_right"]
 MAT = Material(40, 0.01)

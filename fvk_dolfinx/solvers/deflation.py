@@ -43,8 +43,18 @@ __all__ = [
 # Overrides of the Newton options for a deflated solve (measured on edge1, h = 0.3, all 33
 # failing deflated solves of its equilibria; docs/EQUILIBRIA.md):
 DEFLATED_SNES_OPTIONS = {
+    # Backtracking on |G|_W, the deflated residual that SNES solves. The full step (defcon's
+    # choice, and the plain solve's first) loses roots: on the isola test problem it finds 3 of
+    # the 4 roots at lam = 1 (the fourth wanders 40 iterations, |F| between 2e-3 and 1e2),
+    # where backtracking on |G| finds all 4. A retry with the plain solve's bt on |F| is no
+    # help: a deflated step (tau < 0 reverses the Newton step) need not lower |F|.
     "snes_linesearch_type": "bt",
     "retry_linesearch": None,
+    # A start whose basin holds no new root: deflated Newton creeps along a minimum of |G|
+    # that is no root, taking steps cut to 1e-6 of the Newton step or less until bt gives up
+    # or max_it. Stop when the step would be cut below 1e-5 of it (edge1, h = 0.3, 200 solves
+    # budget: the same 5 equilibria, 430 SNES iterations instead of 584).
+    "snes_linesearch_minlambda": 1e-5,
 }
 
 
@@ -230,12 +240,14 @@ class NewtonResult:
 def deflated_newton(problem, x0, lam: float | None = None, deflation: Deflation | None = None,
                     *, max_it: int = 50, options: dict | None = None,
                     verbose: bool = False) -> NewtonResult:
-    """Newton on the deflated residual ``M(u) F(u)`` from ``x0`` (collective).
+    """Newton on the deflated residual ``G = M(u) F(u)`` from ``x0`` (collective).
 
-    The problem's SNES (:func:`~fvk_dolfinx.solvers.newton.newton_solve`: its scaling, line
-    searches and stopping tests on F) with each step scaled by
-    :meth:`Deflation.step_factor`; without known solutions, plain Newton. Not converged when
-    the start is a known solution, when SNES fails, or when it stops at a known solution.
+    The problem's SNES (:func:`~fvk_dolfinx.solvers.newton.newton_solve`, with its scaling)
+    on G, each step scaled by :meth:`Deflation.step_factor` (the deflated Newton step, one
+    factorisation of J), with :data:`DEFLATED_SNES_OPTIONS`; then the plain SNES from its
+    result, whose stopping tests on F certify the root (at a root: one residual). Without
+    known solutions, the plain SNES alone. Not converged when the start is a known solution,
+    when either SNES fails, or when it stops at a known solution.
 
     Args:
         problem: The problem (a plate's ``u`` is used as scratch).
@@ -253,22 +265,25 @@ def deflated_newton(problem, x0, lam: float | None = None, deflation: Deflation 
     x = problem.create_state()
     as_vec(x0).copy(x)
     active = deflation if deflation is not None and deflation.known else None
+    plain = {"snes_max_it": max_it} | dict(options or {})
+    ws = workspace(problem)
     its, history, reason = 0, [], ""
     if active is not None and not math.isfinite(active.factor(x)):
         reason = "the start is a known solution"
     else:
         try:
-            own = DEFLATED_SNES_OPTIONS if active is not None else {}
-            its, _ = newton_solve(problem, own | {"snes_max_it": max_it} | dict(options or {}),
+            its, _ = newton_solve(problem, DEFLATED_SNES_OPTIONS | plain if active else plain,
                                   verbose, x=x, lam=lam, deflation=active)
+            history = list(ws.history)
+            if active is not None:
+                its += newton_solve(problem, plain, verbose, x=x, lam=lam)[0]
         except NewtonError as e:
-            its, reason = e.iterations, str(e)
-        history = list(workspace(problem).history)
+            its, reason = its + e.iterations, str(e)
+            history = history or list(e.history)
         if not reason and active is not None and min(active.distances(x)) <= 1e-10:
             reason = "Newton stopped at a known solution"
-    F = workspace(problem).F
-    problem.residual(x, lam, F)  # leaves a plate's u at the result
-    result = NewtonResult(x, not reason, its, F.norm(), history, reason)
+    problem.residual(x, lam, ws.F)  # leaves a plate's u at the result
+    result = NewtonResult(x, not reason, its, ws.F.norm(), history, reason)
     if result.converged:
         result.stability = problem.stability(x, lam)
     return result

@@ -62,6 +62,9 @@ DEFAULT_SNES_OPTIONS = {
 }
 # Options of DEFAULT_SNES_OPTIONS that are this module's, not PETSc's.
 _OWN_OPTIONS = ("source_rtol", "retry_linesearch")
+# Options given to the SNES at each solve: solves that differ in them only (plain and deflated,
+# other iteration budgets) share the SNES, its KSP and MUMPS's analysis.
+_PER_SOLVE = (*_OWN_OPTIONS, "snes_max_it", "snes_linesearch_type")
 
 
 class NewtonError(RuntimeError):
@@ -122,6 +125,8 @@ class NewtonWorkspace:
         self.step = self.F.duplicate()  # the unscaled Newton step, for the deflation
         self.snes: PETSc.SNES | None = None
         self.settings: dict | None = None
+        self.line_search = ""
+        self._fixed: dict | None = None
         self.lam = 0.0
         self.history: list[float] = []
         self.verbose = False
@@ -131,9 +136,18 @@ class NewtonWorkspace:
         self._problem = weakref.ref(problem)
 
     def snes_for(self, prefix: str, settings: dict) -> PETSc.SNES:
-        """The SNES configured with ``settings`` (under ``prefix``), made again if they changed."""
-        if self.snes is not None and settings == self.settings:
-            return self.snes
+        """The SNES configured with ``settings`` (under ``prefix``): made again if they
+        changed, other than in the per-solve options (iterations, line search)."""
+        fixed = {k: v for k, v in settings.items() if k not in _PER_SOLVE}
+        if self.snes is None or fixed != self._fixed:
+            self._make(prefix, settings)
+            self._fixed = fixed
+        self.settings = dict(settings)
+        self.set_line_search(str(settings.get("snes_linesearch_type", "bt")))
+        self.snes.setTolerances(max_it=int(settings.get("snes_max_it", 50)))
+        return self.snes
+
+    def _make(self, prefix: str, settings: dict) -> None:
         if self.snes is not None:
             self.snes.destroy()
         petsc_settings = {k: v for k, v in settings.items() if k not in _OWN_OPTIONS}
@@ -151,8 +165,38 @@ class NewtonWorkspace:
             la.set_mumps_controls(snes.getKSP(), self.J, settings)
         finally:
             la.clear_options(prefix, petsc_settings)
-        self.snes, self.settings = snes, dict(settings)
-        return snes
+        self.snes = snes
+        self.line_search = str(settings.get("snes_linesearch_type", "bt"))
+
+    def set_line_search(self, kind: str) -> None:
+        """Switch the SNES's line search (newtonls only; petsc4py 3.22 has no SNESLineSearch
+        object: the type goes through the options database)."""
+        if self.snes.getType() != "newtonls" or kind == self.line_search:
+            return
+        option = {"snes_linesearch_type": kind}
+        prefix = self.snes.getOptionsPrefix()
+        la.push_options(prefix, option)
+        try:
+            self.snes.setFromOptions()
+        finally:
+            la.clear_options(prefix, option)
+        self.line_search = kind
+
+    def line_searches(self, settings: dict):
+        """The line search of the settings, then the retry's (newtonls only); the first one
+        is put back at the end."""
+        first = self.line_search
+        if self.snes.getType() != "newtonls":
+            yield self.snes.getType()
+            return
+        yield first
+        retry = settings.get("retry_linesearch")
+        if retry and retry != first:
+            self.set_line_search(retry)
+            try:
+                yield retry
+            finally:
+                self.set_line_search(first)
 
     # SNES works on x~ = x / r, F~(x~) = r * F(r * x~), J~ = diag(r) J diag(r): a symmetric
     # scaling (J~ stays symmetric, with J's inertia) that makes every norm, and so every
@@ -308,7 +352,7 @@ def newton_solve(problem, options: dict | None = None, verbose: bool = False,
     snes.setTolerances(atol=max(float(settings.get("snes_atol", 0.0)), source_rtol * ref,
                                 sys.float_info.min))
     tried = []
-    searches = _line_searches(snes, settings)
+    searches = ws.line_searches(settings)
     ws.deflation = deflation
     try:
         for search in searches:
@@ -327,34 +371,6 @@ def newton_solve(problem, options: dict | None = None, verbose: bool = False,
         raise NewtonError(reason, its, norm, history, f"at lam = {lam:g}",
                           [h / ref for h in history] if ref > 0 else (), tried, source_rtol)
     return its, norm
-
-
-def _line_searches(snes: PETSc.SNES, settings: dict):
-    """The line search of the settings, then the retry's (newtonls only); restores the first.
-
-    (petsc4py 3.22 has no SNESLineSearch object: the type is switched through the options.)
-    """
-    first = str(settings.get("snes_linesearch_type", "bt"))
-    if snes.getType() != "newtonls":
-        yield snes.getType()
-        return
-    yield first
-    retry = settings.get("retry_linesearch")
-    if retry and retry != first:
-        _set_line_search(snes, retry)
-        try:
-            yield retry
-        finally:
-            _set_line_search(snes, first)
-
-
-def _set_line_search(snes: PETSc.SNES, kind: str) -> None:
-    option = {"snes_linesearch_type": kind}
-    la.push_options(snes.getOptionsPrefix(), option)
-    try:
-        snes.setFromOptions()
-    finally:
-        la.clear_options(snes.getOptionsPrefix(), option)
 
 
 def _attempt(snes: PETSc.SNES, ws: NewtonWorkspace, x: PETSc.Vec):
