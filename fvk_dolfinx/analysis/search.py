@@ -235,14 +235,14 @@ def find_stable_state(plate, *, initial: str = "deflation", amplitude: float | N
                       exhaustive: bool = False, log: Callable[[str], None] | None = None):
     """Look for a stable equilibrium: Newton from the flat state, then down unstable modes.
 
-    0. ``initial = "deflation"`` (the default): :func:`~fvk_dolfinx.analysis.equilibria.
-       equilibria` with ``stop_at_stable``: Newton from the flat state, then deflated Newton
-       from it plus each unstable mode times each amplitude of ``default_amplitudes`` (and
-       ``amplitude``, if given), then from the typical shapes, then down the unstable modes
-       of each unstable state found. Every state found is deflated, so a perturbed start
-       cannot fall back to it (the failure of the heuristic search on the paper's edge1 at
-       h >= 0.2). If none is stable, the least unstable of lowest Pi is returned. The
-       strategies below are the earlier heuristics.
+    0. ``initial = "deflation"`` (the default): ``equilibria`` (of
+       :mod:`fvk_dolfinx.analysis.equilibria`) with ``stop_at_stable``: Newton from the flat
+       state, then deflated Newton from it plus each unstable mode times each amplitude of
+       ``default_amplitudes`` (and ``amplitude``, if given), then from the typical shapes,
+       then down the unstable modes of each unstable state found. Every state found is
+       deflated, so a perturbed start cannot fall back to it (the failure of the heuristic
+       search on the paper's edge1 at h >= 0.2). If none is stable, the least unstable of
+       lowest Pi is returned. The strategies below are the earlier heuristics.
 
     1. Newton from ``w = Phi = 0`` (``initial = "flat"`` stops here), or from a Gaussian bump
        of height ``amplitude`` at ``bump_site`` (``initial = "bump"``, then the search).

@@ -4,15 +4,15 @@ With known solutions ``u_1 .. u_n``, Newton on ``G(u) = M(u) F(u)``,
 ``M(u) = prod_i (||u - u_i||^-p + shift)``, cannot converge to a ``u_i`` (M blows up there
 faster than F vanishes) but keeps every other root of F. The Jacobian of G is
 ``M J + F (grad M)^T``, a rank-one update of ``M J``; by Sherman-Morrison its Newton step is the
-undeflated step ``d = -J^-1 F`` times
+undeflated step ``d0 = -J^-1 F`` times
 
-    tau = 1 / (1 - d . grad log M),
+    tau = 1 / (1 - d0 . grad log M),
 
-so deflation is a deflated linear solve: :func:`newton_solve` of
-:mod:`fvk_dolfinx.solvers.newton` (the plain solve's SNES, KSP and factor) scales its step by
-``tau`` before the line search (:meth:`Deflation.step_factor`), as defcon does, and stops on the
-tests of F, so a converged state is a genuine root of F. docs/EQUILIBRIA.md has the method and
-the measurements.
+so deflation is a deflated linear solve, one factorisation of J per step. There is one Newton:
+:func:`deflated_newton` runs :func:`~fvk_dolfinx.solvers.newton.newton_solve` (the plain
+solve's SNES, KSP and factor) on G with the step rescaled in the line search's pre-check
+(:meth:`Deflation.step_factor`), then the plain SNES from the result, whose tests on F certify
+the root. docs/EQUILIBRIA.md has the method and the measurements.
 """
 
 from __future__ import annotations

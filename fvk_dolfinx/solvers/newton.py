@@ -9,8 +9,8 @@ The problem protocol (duck-typed; a plate, the continuation test problems):
 
 This module keeps one :class:`NewtonWorkspace` per problem (SNES, KSP with its factor, matrix and
 vectors), looked up with :func:`workspace`. Deflation (:mod:`fvk_dolfinx.solvers.deflation`) runs
-on the same SNES: ``newton_solve(..., deflation=d)`` scales each Newton step before the line
-search (``d.step_factor``).
+on the same SNES: ``newton_solve(..., deflation=d)`` solves the deflated residual ``M F``
+(``d.factor``) with each step rescaled before the line search (``d.step_factor``).
 """
 
 from __future__ import annotations
@@ -328,10 +328,11 @@ def newton_solve(problem, options: dict | None = None, verbose: bool = False,
         options: Overrides of :data:`DEFAULT_SNES_OPTIONS` and the problem's linear solver.
         verbose: Print |F|_W per iteration (rank 0).
         x, lam: Unknown (changed in place) and strength.
-        deflation: An object with ``step_factor(x, step) -> float``
-            (:class:`~fvk_dolfinx.solvers.deflation.Deflation`): each Newton step (unscaled,
-            ``J step = F`` at the iterate ``x``) is multiplied by it before the line search.
-            The stopping tests stay those of F.
+        deflation: An object with ``factor(x) -> M(x)`` and ``step_factor(x, y) -> float``
+            (:class:`~fvk_dolfinx.solvers.deflation.Deflation`): SNES then solves
+            ``M(x) F(x) = 0`` (its tests and line search on ``|M F|_W``), and its step ``y``
+            (unscaled, ``J y = M F`` at the iterate ``x``) is multiplied by
+            ``step_factor(x, y)`` before the line search.
     """
     x = problem.u.x.petsc_vec if x is None else x
     lam = problem.lam if lam is None else lam
