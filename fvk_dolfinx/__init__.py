@@ -4,8 +4,10 @@ from importlib.metadata import PackageNotFoundError, version
 
 from fvk_dolfinx import compat  # noqa: F401  (first: refuses an unsupported DOLFINx at once)
 from fvk_dolfinx.analysis.adaptivity import adapt
+from fvk_dolfinx.analysis.deflated_continuation import deflated_continuation
 from fvk_dolfinx.analysis.forces import defect_forces
 from fvk_dolfinx.analysis.relaxation import relax_defects
+from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.defects import (
     BendingGrowth,
     DisclinationDensity,
@@ -21,7 +23,6 @@ from fvk_dolfinx.defects import (
     WedgeDisclination,
     core_refinement,
 )
-from fvk_dolfinx.equilibria import deflated_continuation, find_stable_state
 from fvk_dolfinx.geometry import (
     Circle,
     Geometry,
@@ -35,8 +36,8 @@ from fvk_dolfinx.geometry import (
     refine_geometry,
 )
 from fvk_dolfinx.material import Material
-from fvk_dolfinx.newton import NewtonError
 from fvk_dolfinx.plate import FvKPlate, SolveWarning
+from fvk_dolfinx.solvers.newton import NewtonError
 from fvk_dolfinx.state import FvKState, Profile
 
 try:

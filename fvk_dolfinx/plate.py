@@ -36,9 +36,15 @@ from fvk_dolfinx import compat, energy, supports
 from fvk_dolfinx.checkpoint import Checkpoint
 from fvk_dolfinx.defects import Defect, FoldLine
 from fvk_dolfinx.material import Material
-from fvk_dolfinx.newton import DEFAULT_SNES_OPTIONS, NewtonError, newton_solve, workspace
 from fvk_dolfinx.point_sources import PointSource
 from fvk_dolfinx.solvers import la
+from fvk_dolfinx.solvers.newton import (
+    DEFAULT_SNES_OPTIONS,
+    NewtonError,
+    newton_solve,
+    release_workspace,
+    workspace,
+)
 from fvk_dolfinx.state import FvKState
 from fvk_dolfinx.supports import EDGE_KINDS
 from fvk_dolfinx.utils import global_max, global_sum
@@ -213,7 +219,6 @@ class FvKPlate:
                                  ufl.Measure("ds", msh, subdomain_data=geometry.facet_tags))
         self.cell_size = cell_size(msh)  # h of the penalties (CellDiameter fails on curved cells)
 
-        self._newton = None  # fvk_dolfinx.newton.NewtonWorkspace, made at the first solve
         self._inertia_ksp = None  # only for linear solvers that give no inertia
         self._weights = None  # residual weights of Newton's stopping test (residual_weights)
         self._chords = None  # boundary_chords, computed at the first call
@@ -564,10 +569,7 @@ class FvKPlate:
 
     def destroy(self) -> None:
         """Free the PETSc objects kept between solves (SNES, matrix, factors)."""
-        ws = getattr(self, "_newton", None)
-        if ws is not None:
-            ws.destroy()
-            self._newton = None
+        release_workspace(self)
         if getattr(self, "_inertia_ksp", None) is not None:
             self._inertia_ksp.destroy()
             self._inertia_ksp = None

@@ -41,8 +41,8 @@ import ufl
 from dolfinx import fem
 
 from fvk_dolfinx.continuation import PathStart
-from fvk_dolfinx.newton import NewtonError
 from fvk_dolfinx.solvers.la import push_options
+from fvk_dolfinx.solvers.newton import NewtonError
 from fvk_dolfinx.state import FvKState
 from fvk_dolfinx.utils import bounding_box, global_max, global_min, global_sum, owned_subspace_dofs
 

@@ -18,6 +18,8 @@ The modules: :mod:`~fvk_dolfinx.cases.schema` (the tables and keys, :class:`Case
 plate) and :mod:`~fvk_dolfinx.cases.run` (:func:`run_case`, :func:`refine_case`).
 """
 
+from fvk_dolfinx.analysis.equilibria import buckling_mode, buckling_modes, is_w_symmetric
+from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.analysis.summary import state_summary
 from fvk_dolfinx.cases.build import build_defects, build_geometry, build_plate
 from fvk_dolfinx.cases.geometry_table import estimate_cells
@@ -44,12 +46,6 @@ from fvk_dolfinx.cases.schema import (
     CaseError,
 )
 from fvk_dolfinx.cases.validate import Case, load_case, parse_case
-from fvk_dolfinx.equilibria import (  # the stable-state search and the modes live there
-    buckling_mode,
-    buckling_modes,
-    find_stable_state,
-    is_w_symmetric,
-)
 
 __all__ = [
     # the schema's tables, keys and names (fvk_dolfinx.cases.schema; the docs list them)
@@ -61,6 +57,6 @@ __all__ = [
     "Case", "CaseError", "SolveError", "load_case", "parse_case", "estimate_cells",
     "build_geometry", "build_defects", "build_plate", "run_case", "refine_case",
     "state_summary",
-    # the stable-state search and the modes (fvk_dolfinx.equilibria)
+    # the stable-state search and the modes (fvk_dolfinx.analysis)
     "find_stable_state", "buckling_mode", "buckling_modes", "is_w_symmetric",
 ]

@@ -2,7 +2,7 @@
 
 :func:`run_case` is what ``python3 -m fvk_dolfinx run`` does for each case: the output folder
 checked before any meshing, the geometry and plate built (:mod:`fvk_dolfinx.cases.build`), a
-stable state looked for (:func:`~fvk_dolfinx.equilibria.find_stable_state`) or the
+stable state looked for (:func:`~fvk_dolfinx.analysis.search.find_stable_state`) or the
 ``[continuation]`` path followed, the ``[refinement]`` loop (:func:`refine_case`), then the
 summary (:func:`~fvk_dolfinx.analysis.summary.state_summary`), fields and pictures.
 """
@@ -19,12 +19,12 @@ from mpi4py import MPI
 from fvk_dolfinx import plotting
 from fvk_dolfinx.analysis.adaptivity import adapt
 from fvk_dolfinx.analysis.forces import defect_forces
+from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.analysis.summary import state_summary
 from fvk_dolfinx.cases.build import build_geometry, build_plate
 from fvk_dolfinx.cases.schema import CaseError
 from fvk_dolfinx.cases.validate import Case, load_case
 from fvk_dolfinx.continuation import Continuation, ContinuationError, Settings
-from fvk_dolfinx.equilibria import find_stable_state
 from fvk_dolfinx.geometry import Geometry, circle_projection
 from fvk_dolfinx.io import (
     OutputFolderError,
@@ -33,7 +33,7 @@ from fvk_dolfinx.io import (
     write_fields,
     write_json,
 )
-from fvk_dolfinx.newton import NewtonError
+from fvk_dolfinx.solvers.newton import NewtonError
 from fvk_dolfinx.state import FvKState
 from fvk_dolfinx.utils import diameter, rank0_print
 
@@ -223,7 +223,7 @@ def _judge(case: Case, state, log) -> dict:
     """The state's numbers, with ``stable``, ``shallow``, ``diameter`` and ``advice`` (warnings
     logged)."""
     numbers = state_summary(state, case.output["probe_radius"])
-    try:  # configurational forces -dPi/dx_o on the point defects (issue 11, fvk_dolfinx.forces)
+    try:  # configurational forces -dPi/dx_o on the point defects (issue 11, fvk_dolfinx.analysis.forces)
         numbers["defect_forces"] = defect_forces(state)
     except (ValueError, NotImplementedError) as e:  # raised on every rank alike
         numbers["defect_forces"] = f"not computed: {e}"

@@ -59,7 +59,7 @@ import re
 from collections.abc import Sequence
 from typing import Any
 
-from fvk_dolfinx.equilibria import STRATEGIES
+from fvk_dolfinx.analysis.search import STRATEGIES
 from fvk_dolfinx.geometry.curves import Circle, CurveSpec, Polyline
 from fvk_dolfinx.geometry.domain import PAPER_CASES, PAPER_POINTS, paper_inputs
 

@@ -1,4 +1,17 @@
-"""Newton's method with PETSc SNES on a problem object (residual / jacobian on PETSc objects)."""
+"""Newton's method with PETSc SNES on a problem object (residual and Jacobian on PETSc objects).
+
+The problem protocol (duck-typed; a plate, the continuation test problems):
+
+- ``comm``, ``options_prefix`` (the same on every rank), ``petsc_options`` (the linear solver);
+- ``create_residual()``, ``create_jacobian()``, ``residual(x, lam, F)``, ``jacobian(x, lam, J)``;
+- optional: ``u`` and ``lam`` (the default unknown and strength), ``dF_dlam(x, lam, out)`` (the
+  scale of the sources), ``residual_weights()`` (a symmetric scaling, see :func:`newton_solve`).
+
+This module keeps one :class:`NewtonWorkspace` per problem (SNES, KSP with its factor, matrix and
+vectors), looked up with :func:`workspace`. Deflation (:mod:`fvk_dolfinx.solvers.deflation`) runs
+on the same SNES: ``newton_solve(..., deflation=d)`` solves the deflated residual ``M F``
+(``d.factor``) with each step rescaled before the line search (``d.step_factor``).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +19,19 @@ import sys
 import weakref
 
 from petsc4py import PETSc
+
+from fvk_dolfinx.solvers import la
+
+__all__ = [
+    "DEFAULT_SNES_OPTIONS",
+    "NewtonError",
+    "NewtonWorkspace",
+    "linear_solver",
+    "newton_solve",
+    "newton_step",
+    "release_workspace",
+    "workspace",
+]
 
 DEFAULT_SNES_OPTIONS = {
     "snes_type": "newtonls",
@@ -36,6 +62,9 @@ DEFAULT_SNES_OPTIONS = {
 }
 # Options of DEFAULT_SNES_OPTIONS that are this module's, not PETSc's.
 _OWN_OPTIONS = ("source_rtol", "retry_linesearch")
+# Options given to the SNES at each solve: solves that differ in them only (plain and deflated,
+# other iteration budgets) share the SNES, its KSP and MUMPS's analysis.
+_PER_SOLVE = (*_OWN_OPTIONS, "snes_max_it", "snes_linesearch_type")
 
 
 class NewtonError(RuntimeError):
@@ -51,7 +80,7 @@ class NewtonError(RuntimeError):
         self.reason, self.iterations, self.residual, self.history = (
             reason, iterations, residual, list(history))
         self.relative, self.tried = list(relative), list(tried)
-        name = _reason_name(reason)
+        name = reason_name(reason)
         scaled = (f", relative residual {self.relative[-1]:.2e}"
                   + (f" (target {target:.0e})" if target else "") if self.relative else "")
         retried = (f"; line searches tried: {', '.join(self.tried)}"
@@ -63,7 +92,8 @@ class NewtonError(RuntimeError):
             + f"){retried}; the state was reset to the initial guess")
 
 
-def _reason_name(reason: int) -> str:
+def reason_name(reason: int) -> str:
+    """The name of a SNES converged reason (e.g. ``DIVERGED_MAX_IT``)."""
     for name in dir(PETSc.SNES.ConvergedReason):
         if not name.startswith("_") and getattr(PETSc.SNES.ConvergedReason, name) == reason:
             return name
@@ -74,10 +104,17 @@ class NewtonWorkspace:
     """What a problem's Newton solves keep between calls: the SNES (with its KSP and MUMPS
     factor), the residual vector, the Jacobian matrix and work vectors.
 
-    Made once per problem (``workspace(problem)``), so the sparsity pattern is built once and
+    Made once per problem (:func:`workspace`), so the sparsity pattern is built once and
     MUMPS's analysis (ordering, symbolic factorisation) is done once: later Newton iterations
     and solves only refactor numerically (measured in docs/PERFORMANCE.md). The SNES is made
     again only when the options of a solve differ from the previous solve's.
+
+    Attributes:
+        F, J: the residual vector and the Jacobian matrix (also the SNES's).
+        snes: the SNES (None before the first solve), configured with ``settings``.
+        weights: r of the current solve's scaling (None: unscaled).
+        deflation: the current solve's step scaling (None: plain Newton).
+        history: |F|_W per iteration of the last attempt.
     """
 
     def __init__(self, problem):
@@ -85,55 +122,111 @@ class NewtonWorkspace:
         self.F, self.J = problem.create_residual(), problem.create_jacobian()
         self.work = self.F.duplicate()
         self.point = self.F.duplicate()  # the unscaled trial point x = r * x~
+        self.step = self.F.duplicate()  # the unscaled Newton step, for the deflation
         self.snes: PETSc.SNES | None = None
         self.settings: dict | None = None
+        self.line_search = ""
+        self._fixed: dict | None = None
         self.lam = 0.0
         self.history: list[float] = []
         self.verbose = False
-        self.weights: PETSc.Vec | None = None  # r of the current solve (None: unscaled)
-        # The callbacks hold the problem weakly: the problem owns this workspace.
+        self.weights: PETSc.Vec | None = None
+        self.deflation = None
+        # The callbacks hold the problem weakly: the workspace must not keep it alive.
         self._problem = weakref.ref(problem)
 
     def snes_for(self, prefix: str, settings: dict) -> PETSc.SNES:
-        """The SNES configured with ``settings`` (under ``prefix``), made again if they changed."""
-        if self.snes is not None and settings == self.settings:
-            return self.snes
+        """The SNES configured with ``settings`` (under ``prefix``): made again if they
+        changed, other than in the per-solve options (iterations, line search)."""
+        fixed = {k: v for k, v in settings.items() if k not in _PER_SOLVE}
+        if self.snes is None or fixed != self._fixed:
+            self._make(prefix, settings)
+            self._fixed = fixed
+        self.settings = dict(settings)
+        self.set_line_search(str(settings.get("snes_linesearch_type", "bt")))
+        self.snes.setTolerances(max_it=int(settings.get("snes_max_it", 50)))
+        return self.snes
+
+    def _make(self, prefix: str, settings: dict) -> None:
         if self.snes is not None:
             self.snes.destroy()
-        opts = PETSc.Options()
         petsc_settings = {k: v for k, v in settings.items() if k not in _OWN_OPTIONS}
-        for key, value in petsc_settings.items():
-            opts[prefix + key] = value
-        snes = PETSc.SNES().create(self.comm)
-        snes.setOptionsPrefix(prefix)
-        snes.setFunction(lambda _s, y, b: self._residual(y, b), self.F)
-        snes.setJacobian(lambda _s, y, A, _P: self._jacobian(y, A), self.J)
-        snes.setMonitor(self._monitor)
-        snes.setFromOptions()
-        _mumps_controls(snes.getKSP(), self.J, settings)
-        for key in petsc_settings:
-            opts.delValue(prefix + key)
-        self.snes, self.settings = snes, dict(settings)
-        return snes
+        la.push_options(prefix, petsc_settings)
+        try:
+            snes = PETSc.SNES().create(self.comm)
+            snes.setOptionsPrefix(prefix)
+            snes.setFunction(lambda _s, y, b: self._residual(y, b), self.F)
+            snes.setJacobian(lambda _s, y, A, _P: self._jacobian(y, A), self.J)
+            snes.setMonitor(self._monitor)
+            # Set once, for good: it survives changes of the line search type (and petsc4py
+            # 3.22 crashes when it is unset); it does nothing without a deflation.
+            snes.setLineSearchPreCheck(self._precheck)
+            snes.setFromOptions()
+            la.set_mumps_controls(snes.getKSP(), self.J, settings)
+        finally:
+            la.clear_options(prefix, petsc_settings)
+        self.snes = snes
+        self.line_search = str(settings.get("snes_linesearch_type", "bt"))
+
+    def set_line_search(self, kind: str) -> None:
+        """Switch the SNES's line search (newtonls only; petsc4py 3.22 has no SNESLineSearch
+        object: the type goes through the options database)."""
+        if self.snes.getType() != "newtonls" or kind == self.line_search:
+            return
+        option = {"snes_linesearch_type": kind}
+        prefix = self.snes.getOptionsPrefix()
+        la.push_options(prefix, option)
+        try:
+            self.snes.setFromOptions()
+        finally:
+            la.clear_options(prefix, option)
+        self.line_search = kind
+
+    def line_searches(self, settings: dict):
+        """The line search of the settings, then the retry's (newtonls only); the first one
+        is put back at the end."""
+        first = self.line_search
+        if self.snes.getType() != "newtonls":
+            yield self.snes.getType()
+            return
+        yield first
+        retry = settings.get("retry_linesearch")
+        if retry and retry != first:
+            self.set_line_search(retry)
+            try:
+                yield retry
+            finally:
+                self.set_line_search(first)
 
     # SNES works on x~ = x / r, F~(x~) = r * F(r * x~), J~ = diag(r) J diag(r): a symmetric
     # scaling (J~ stays symmetric, with J's inertia) that makes every norm, and so every
     # stopping test and the line search's merit |F~|^2, independent of the units.
-    def _unscaled(self, y: PETSc.Vec) -> PETSc.Vec:
+    def _unscaled(self, y: PETSc.Vec, out: PETSc.Vec) -> PETSc.Vec:
         if self.weights is None:
             return y
-        self.point.pointwiseMult(y, self.weights)
-        return self.point
+        out.pointwiseMult(y, self.weights)
+        return out
 
     def _residual(self, y: PETSc.Vec, b: PETSc.Vec) -> None:
-        self._problem().residual(self._unscaled(y), self.lam, b)
+        x = self._unscaled(y, self.point)
+        self._problem().residual(x, self.lam, b)
         if self.weights is not None:
             b.pointwiseMult(b, self.weights)
+        if self.deflation is not None:  # SNES solves the deflated residual M F
+            b.scale(self.deflation.factor(x))
 
     def _jacobian(self, y: PETSc.Vec, A: PETSc.Mat) -> None:
-        self._problem().jacobian(self._unscaled(y), self.lam, A)
+        self._problem().jacobian(self._unscaled(y, self.point), self.lam, A)
         if self.weights is not None:
             A.diagonalScale(self.weights, self.weights)
+
+    def _precheck(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
+        # Deflated, y solves J~ y = M F~ (SNES steps to x - y); the deflation's factor for it
+        # is the same in the scaled and the unscaled variables (a directional derivative), so
+        # the unscaled step r * y only feeds it, and y itself is scaled.
+        if self.deflation is not None:
+            y.scale(self.deflation.step_factor(self._unscaled(x, self.point),
+                                               self._unscaled(y, self.step)))
 
     def _monitor(self, _snes, its, norm):
         self.history.append(norm)
@@ -141,42 +234,57 @@ class NewtonWorkspace:
             PETSc.Sys.Print(f"  Newton {its:2d}: |F|_W = {norm:.3e}", comm=self.comm)
 
     def destroy(self) -> None:
-        for obj in (self.snes, self.F, self.J, self.work, self.point):
+        """Free the SNES, matrix and vectors."""
+        for obj in (self.snes, self.F, self.J, self.work, self.point, self.step):
             if obj is not None:
                 obj.destroy()
         self.snes = None
 
 
-def _mumps_controls(ksp: PETSc.KSP, J: PETSc.Mat, settings: dict) -> None:
-    """Give ``mat_mumps_icntl_N`` / ``mat_mumps_cntl_N`` of ``settings`` to the KSP's factor.
-
-    MUMPS reads its controls from the options database at the first factorisation, long after
-    the options of a solve have been taken out again; so they are set on the factor now.
-    """
-    controls = [(k, v) for k, v in settings.items() if k.startswith("mat_mumps_")]
-    pc = ksp.getPC()
-    if not controls or pc.getType() not in ("lu", "cholesky"):
-        return
-    ksp.setOperators(J)
-    pc.setFactorSetUpSolverType()
-    if pc.getFactorSolverType() != "mumps":
-        return
-    factor = pc.getFactorMatrix()
-    for key, value in controls:
-        kind, _, number = key[len("mat_mumps_"):].partition("_")
-        if kind == "icntl":
-            factor.setMumpsIcntl(int(number), int(value))
-        elif kind == "cntl":
-            factor.setMumpsCntl(int(number), float(value))
+# One workspace per problem, held by the problem's life: nothing is written into the problem.
+_WORKSPACES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def workspace(problem) -> NewtonWorkspace:
-    """The problem's Newton workspace (made at the first call, kept as ``problem._newton``)."""
-    ws = getattr(problem, "_newton", None)
+    """The problem's Newton workspace (made at the first call, kept while the problem lives)."""
+    ws = _WORKSPACES.get(problem)
     if ws is None:
-        ws = NewtonWorkspace(problem)
-        problem._newton = ws
+        ws = _WORKSPACES[problem] = NewtonWorkspace(problem)
     return ws
+
+
+def release_workspace(problem) -> None:
+    """Free the problem's Newton workspace now (a later solve makes a new one; collective)."""
+    ws = _WORKSPACES.pop(problem, None)
+    if ws is not None:
+        ws.destroy()
+
+
+def _settings(problem, options: dict | None) -> dict:
+    return DEFAULT_SNES_OPTIONS | dict(problem.petsc_options) | dict(options or {})
+
+
+def linear_solver(problem) -> PETSc.KSP:
+    """The KSP of the problem's Newton (its SNES made with the default settings if no solve
+    has made one yet): the factorisation whose inertia gives the stability count."""
+    ws = workspace(problem)
+    if ws.snes is None:
+        ws.snes_for(problem.options_prefix, _settings(problem, None))
+    return ws.snes.getKSP()
+
+
+def newton_step(problem, x: PETSc.Vec, lam: float, out: PETSc.Vec) -> None:
+    """The (undeflated, unscaled) Newton step ``out = -J(x)^-1 F(x)``, one factorisation with
+    the Newton workspace's linear solver (collective). Raises RuntimeError if it fails."""
+    ksp = linear_solver(problem)
+    ws = workspace(problem)
+    problem.residual(x, lam, ws.F)
+    problem.jacobian(x, lam, ws.J)
+    ksp.setOperators(ws.J)
+    ksp.solve(ws.F, out)
+    if ksp.getConvergedReason() <= 0:
+        raise RuntimeError("the linear solve of the Newton step failed")
+    out.scale(-1.0)
 
 
 def _reference_scale(problem, ws: NewtonWorkspace, x: PETSc.Vec, lam: float) -> float:
@@ -191,15 +299,14 @@ def _reference_scale(problem, ws: NewtonWorkspace, x: PETSc.Vec, lam: float) -> 
 
 
 def newton_solve(problem, options: dict | None = None, verbose: bool = False,
-                 x: PETSc.Vec | None = None, lam: float | None = None) -> tuple[int, float]:
+                 x: PETSc.Vec | None = None, lam: float | None = None,
+                 deflation=None) -> tuple[int, float]:
     """Solve ``problem.residual(x, lam) = 0`` in place with SNES.
 
-    ``problem`` offers ``comm``, ``options_prefix``, ``petsc_options`` (linear solver),
-    ``create_residual()``, ``create_jacobian()``, ``residual(x, lam, F)``,
-    ``jacobian(x, lam, J)``; by default ``x`` is ``problem.u.x.petsc_vec`` and ``lam`` is
-    ``problem.lam``. The SNES, matrix and vectors are kept on the problem between solves
-    (:class:`NewtonWorkspace`). Returns (iterations, final weighted residual norm); raises
-    :class:`NewtonError`.
+    By default ``x`` is ``problem.u.x.petsc_vec`` and ``lam`` is ``problem.lam``. The SNES,
+    matrix and vectors are kept between solves (:class:`NewtonWorkspace`). Returns
+    (iterations, final weighted residual norm); raises :class:`NewtonError` (``x`` is then the
+    initial guess again).
 
     Scaling and stopping tests. If the problem offers ``residual_weights()`` (a vector r > 0),
     SNES solves the symmetrically scaled system ``F~(x~) = r F(r x~) = 0``, ``x = r x~``: all its
@@ -215,10 +322,21 @@ def newton_solve(problem, options: dict | None = None, verbose: bool = False,
     - ``|F|_W <= snes_rtol * |F(x0)|_W`` (default off), or
     - the last step ``|dx|_S <= snes_stol * |x|_S`` (1e-8: the residual after such a step is at
       round-off).
+
+    Args:
+        problem: See the module's docstring.
+        options: Overrides of :data:`DEFAULT_SNES_OPTIONS` and the problem's linear solver.
+        verbose: Print |F|_W per iteration (rank 0).
+        x, lam: Unknown (changed in place) and strength.
+        deflation: An object with ``factor(x) -> M(x)`` and ``step_factor(x, y) -> float``
+            (:class:`~fvk_dolfinx.solvers.deflation.Deflation`): SNES then solves
+            ``M(x) F(x) = 0`` (its tests and line search on ``|M F|_W``), and its step ``y``
+            (unscaled, ``J y = M F`` at the iterate ``x``) is multiplied by
+            ``step_factor(x, y)`` before the line search.
     """
     x = problem.u.x.petsc_vec if x is None else x
     lam = problem.lam if lam is None else lam
-    settings = DEFAULT_SNES_OPTIONS | dict(problem.petsc_options) | dict(options or {})
+    settings = _settings(problem, options)
     ws = workspace(problem)
     snes = ws.snes_for(problem.options_prefix, settings)
     ws.lam, ws.history, ws.verbose = lam, [], verbose
@@ -234,9 +352,9 @@ def newton_solve(problem, options: dict | None = None, verbose: bool = False,
     # (PETSc's test is |F| < atol, strict: the smallest positive number lets |F| = 0 converge)
     snes.setTolerances(atol=max(float(settings.get("snes_atol", 0.0)), source_rtol * ref,
                                 sys.float_info.min))
-
     tried = []
-    searches = _line_searches(snes, settings)
+    searches = ws.line_searches(settings)
+    ws.deflation = deflation
     try:
         for search in searches:
             tried.append(search)
@@ -244,42 +362,16 @@ def newton_solve(problem, options: dict | None = None, verbose: bool = False,
             if reason > 0:
                 break
             if verbose:
-                PETSc.Sys.Print(f"  Newton failed with {search} ({_reason_name(reason)})",
+                PETSc.Sys.Print(f"  Newton failed with {search} ({reason_name(reason)})",
                                 comm=ws.comm)
     finally:
+        ws.deflation = None
         searches.close()  # puts the first line search back
     norm = history[-1] if history else float("nan")
     if reason <= 0:
         raise NewtonError(reason, its, norm, history, f"at lam = {lam:g}",
                           [h / ref for h in history] if ref > 0 else (), tried, source_rtol)
     return its, norm
-
-
-def _line_searches(snes: PETSc.SNES, settings: dict):
-    """The line search of the settings, then the retry's (newtonls only); restores the first.
-
-    (petsc4py 3.22 has no SNESLineSearch object: the type is switched through the options.)
-    """
-    first = str(settings.get("snes_linesearch_type", "bt"))
-    if snes.getType() != "newtonls":
-        yield snes.getType()
-        return
-    yield first
-    retry = settings.get("retry_linesearch")
-    if retry and retry != first:
-        _set_line_search(snes, retry)
-        try:
-            yield retry
-        finally:
-            _set_line_search(snes, first)
-
-
-def _set_line_search(snes: PETSc.SNES, kind: str) -> None:
-    opts = PETSc.Options()
-    key = snes.getOptionsPrefix() + "snes_linesearch_type"
-    opts[key] = kind
-    snes.setFromOptions()
-    opts.delValue(key)
 
 
 def _attempt(snes: PETSc.SNES, ws: NewtonWorkspace, x: PETSc.Vec):
