@@ -59,7 +59,7 @@ h = 0.1  # mesh size [l]
 pins = ("bottom_left", "bottom_right", "top_left")
 
 parser = demo_parser(__file__, h, __doc__)
-args, _ = parser.parse_known_args()
+args = parser.parse_args()
 h, output = args.h, args.output
 comm = MPI.COMM_WORLD
 t_start = time.perf_counter()

@@ -67,7 +67,7 @@ h_over_L = 1 / 12  # mesh size far from the core, relative to L
 
 parser = demo_parser(__file__, 0.1, __doc__)
 parser.add_argument("--sizes", type=float, nargs="+", default=list(sizes))
-args, _ = parser.parse_known_args()
+args = parser.parse_args()
 sizes, output = tuple(args.sizes), args.output
 comm = MPI.COMM_WORLD
 say = rank0_print(comm)

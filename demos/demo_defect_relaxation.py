@@ -57,7 +57,7 @@ PINS = [(0.0, 0.0), (2.0, 0.0), (0.0, 2.0)]
 
 parser = demo_parser(__file__, h=0.1, description=__doc__)
 parser.add_argument("--steps", type=int, default=STEPS, help="relaxation step limit")
-args, _ = parser.parse_known_args()
+args = parser.parse_args()
 comm = MPI.COMM_WORLD
 say = rank0_print(comm)
 out = args.output

@@ -75,7 +75,7 @@ parser = demo_parser(__file__, h, __doc__)
 parser.add_argument("--figures", default=os.environ.get("FVK_DEMO_FIGURES",
                                                         "disclgrowth1,disclgrowth2"),
                     help="comma-separated: disclgrowth1, disclgrowth2")
-args, _ = parser.parse_known_args()
+args = parser.parse_args()
 h, output = args.h, args.output
 h_core = min(h_core, h)
 figures = [f.strip() for f in args.figures.split(",") if f.strip()]

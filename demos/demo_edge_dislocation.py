@@ -63,7 +63,7 @@ amplitude = 0.05  # size of the perturbations along the buckling modes [l]
 pins = ("bottom_left", "bottom_right", "top_left")  # three corners, as in the paper
 
 parser = demo_parser(__file__, h, __doc__)
-args, _ = parser.parse_known_args()
+args = parser.parse_args()
 h, output = args.h, args.output
 h_core = min(h_core, h)
 comm = MPI.COMM_WORLD

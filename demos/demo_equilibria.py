@@ -41,7 +41,7 @@ parser = demo_parser(__file__, h, __doc__)
 parser.add_argument("--no-compare", action="store_true",
                     help="skip the comparison of the two searches at h = 0.2, 0.25, 0.3")
 parser.add_argument("--max-solves", type=int, default=40, help="budget of Newton solves")
-args, _ = parser.parse_known_args()
+args = parser.parse_args()
 comm = MPI.COMM_WORLD
 say = rank0_print(comm)
 t0 = time.perf_counter()

@@ -122,7 +122,7 @@ if __name__ == "__main__":
                         help="root folder of the demo outputs")
     parser.add_argument("--page", type=pathlib.Path, default=None,
                         help="write the page here (default: print it)")
-    args, _ = parser.parse_known_args()
+    args = parser.parse_args()
     if args.run:
         for demo in dict.fromkeys(e[0] for e in ENTRIES):
             print(f"running {demo}", flush=True)

@@ -214,7 +214,8 @@ def _demos_index(names: list[str]) -> None:
              "Each demo is a literate Python script in `demos/` (jupytext py:percent): the text "
              "below is its Markdown cells, the code its code cells, followed by the pictures and "
              "numbers of the run made for this site. Run one with "
-             "`./fvk-env python3 demos/NAME.py` (options `--h`, `--output`); under MPI with "
+             "`./fvk-env python3 demos/NAME.py` (options `--h`, `-o`/`--output`; an unknown one is "
+             "refused); under MPI with "
              "`./fvk-env mpirun -n 2 python3 demos/NAME.py`.", "",
              "```{toctree}", ":maxdepth: 1", ""] + [f"demos/{n}" for n in names] + ["```", ""]
     _write(GENERATED / "demos.md", "\n".join(lines))

@@ -22,16 +22,22 @@ Changes from 0.9 to 0.10/0.11 handled here:
 And one 0.9 defect: ``mesh.entities_to_geometry`` with an empty entity list (a rank holding no
 boundary facet, say) divides by zero and kills the process with SIGFPE; guarded here for every
 version.
+
+And one side effect of FFCx 0.9 on the whole program: its import turns every warning into a log
+record that nobody shows; undone at import, see :func:`restore_warning_display`.
 """
 
 from __future__ import annotations
 
+import logging
 import re
+import warnings
 
 from mpi4py import MPI
 
 import dolfinx
 import dolfinx.fem.petsc
+import ffcx  # noqa: F401  (imported by dolfinx; here so that its side effect precedes the undo)
 import numpy as np
 
 SUPPORTED = ((0, 9), (0, 11))  # first and last supported (major, minor), both inclusive
@@ -73,6 +79,41 @@ def require_supported(text: str) -> tuple[int, int]:
 
 
 DOLFINX_VERSION = require_supported(dolfinx.__version__)
+
+
+def restore_warning_display() -> bool:
+    """Show warnings on stderr again where FFCx's import made them vanish; whether it did.
+
+    FFCx 0.9 calls ``logging.captureWarnings(True)`` in ``ffcx/__init__.py``, and every
+    ``import dolfinx`` imports ffcx (FEniCS/ffcx#712; FFCx 0.10 moved the call into its own
+    command line, so DOLFINx 0.11 is not affected). From then on ``warnings.showwarning`` turns
+    each warning into a record of the logger "py.warnings", and where logging is not configured
+    the standard library gives that logger a NullHandler (``logging._showwarning``): no warning
+    of any library, this package's own included ("cells of diameter ... near a core", "the
+    annulus ... is only 1.8 cells wide", SolveWarning), ever reaches stderr.
+
+    The capture is undone (``logging.captureWarnings(False)``, which puts back the standard
+    display) only when nothing would show the captured warnings: no handler other than a
+    NullHandler on "py.warnings" or on the loggers it propagates to. A program that configured
+    logging before importing the package (a handler on the root logger, say) keeps its
+    warnings in its log, where FFCx routed them, and its own ``logging.captureWarnings(True)``
+    with handlers stays. This is the least surprising choice: plain Python's behaviour (and
+    DOLFINx 0.11's) wherever the warnings would otherwise be lost, and no change to any logging
+    a user set up. Filters (``warnings.filterwarnings``, ``-W``, ``PYTHONWARNINGS``) are not
+    touched: they act before the display, so an ignored warning stays silent either way.
+    """
+    if getattr(warnings.showwarning, "__module__", None) != "logging":
+        return False  # warnings are displayed normally (or by someone's own function)
+    logger = logging.getLogger("py.warnings")
+    while logger is not None:
+        if any(not isinstance(handler, logging.NullHandler) for handler in logger.handlers):
+            return False  # logging is configured: the warnings are in the log
+        logger = logger.parent if logger.propagate else None
+    logging.captureWarnings(False)
+    return True
+
+
+restore_warning_display()  # at import: compat is the first module the package imports
 
 
 def _gmsh_module():

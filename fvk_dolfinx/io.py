@@ -353,17 +353,21 @@ def clear_earlier_run(comm: MPI.Comm, path: str | os.PathLike, name: str) -> lis
 
 def demo_parser(demo_file: str, h: float, description: str | None = None
                 ) -> argparse.ArgumentParser:
-    """The demos' command line: ``--h`` (env FVK_DEMO_H) and ``--output`` (env FVK_DEMO_OUTPUT,
-    a root folder; default ``output/`` beside the demo), the folder being ``<root>/<demo name>``.
+    """The demos' command line: ``--h`` (env FVK_DEMO_H) and ``-o``/``--output`` (env
+    FVK_DEMO_OUTPUT, a root folder; default ``output/`` beside the demo), the folder being
+    ``<root>/<demo name>``.
 
-    Add arguments to the parser as a demo needs; parse with ``parse_known_args()`` (so that
-    the demo also runs under tools that pass their own arguments).
+    Add arguments to the parser as a demo needs; parse with ``parse_args()``, which refuses an
+    unknown argument or a typo (argparse's usage message naming it, exit status 2) instead of
+    running into the default folder. There is no pass-through of PETSc options: petsc4py is
+    initialised without the command line (``-snes_monitor`` there never reached PETSc), and the
+    solvers' options are the plate's ``petsc_options`` / ``snes_options``, set in the demo.
     """
     demo = pathlib.Path(demo_file)
     root = pathlib.Path(os.environ.get("FVK_DEMO_OUTPUT", demo.parent / "output"))
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--h", type=float, default=float(os.environ.get("FVK_DEMO_H", h)),
                         help="mesh size (env FVK_DEMO_H)")
-    parser.add_argument("--output", type=pathlib.Path, default=root / demo.stem,
-                        help="output folder")
+    parser.add_argument("-o", "--output", type=pathlib.Path, default=root / demo.stem,
+                        help="output folder (env FVK_DEMO_OUTPUT: the root of the folders)")
     return parser

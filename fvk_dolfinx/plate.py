@@ -13,8 +13,9 @@ every source at once. How the plate is held (edges, pins, rigid modes) is
 from __future__ import annotations
 
 import contextlib
+import numbers
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any, NamedTuple
 
 from petsc4py import PETSc
@@ -83,6 +84,18 @@ def _parameter_derivative(form: ufl.Form, variable) -> ufl.Form | None:
     return ufl.Form(integrals) if integrals else None
 
 
+def _as_pins(pins) -> tuple:
+    """The pins as a tuple of points; None means no pins. A lone name or ``(x, y)`` is refused
+    (iterating it would read each letter or number as a pin of its own)."""
+    if pins is None:
+        return ()
+    lone = isinstance(pins, str) or not isinstance(pins, Iterable)
+    if lone or any(isinstance(p, numbers.Real) for p in pins):
+        raise TypeError(f"pins = {pins!r} is not allowed; pins must be a list of points "
+                        f"(names or (x, y)), e.g. pins=[{pins!r}] for one pin, or None for none")
+    return tuple(pins)
+
+
 def _check_arguments(geometry, material, defects, degree, beta) -> float:
     """Refuse arguments FvKPlate cannot use; the penalty beta (its default ``2 degree^2``)."""
     if not isinstance(material, Material):
@@ -131,9 +144,13 @@ class FvKPlate:
         defects: the sources (see :mod:`fvk_dolfinx.defects`).
         edges: edge name -> "free" | "clamped" | "simply_supported". Unnamed edges are free.
             Free: ``Phi = d_n Phi = 0``, natural for w. Clamped: also ``w = 0`` (strong) and
-            ``d_n w = 0`` (Nitsche). Simply supported: also ``w = 0``.
+            ``d_n w = 0`` (Nitsche). Simply supported: also ``w = 0``. Every kind holds w
+            only: the membrane is traction-free (``Phi = d_n Phi = 0``) on all edges, so on
+            a flat state a defect near a clamped edge feels the free-edge force
+            (docs/theory.md, "Boundary conditions").
         pins: points (names or ``(x, y)``, mesh nodes) where ``w = 0``, to remove the rigid
-            modes ``{1, x, y}`` of a free plate (the paper pins three or four corners).
+            modes ``{1, x, y}`` of a free plate (the paper pins three or four corners); None or
+            ``()``: no pins.
         degree: Lagrange degree of w and Phi (>= 2).
         beta: interior-penalty parameter; default ``2 degree^2`` (8 for P2, 18 for P3; the
             membrane block loses definiteness below about 10 for P3). Results must not
@@ -164,7 +181,7 @@ class FvKPlate:
         defects: Sequence[Defect] = (),
         *,
         edges: dict[str, str] | None = None,
-        pins: Sequence[Any] = (),
+        pins: Sequence[Any] | None = (),
         degree: int = 2,
         beta: float | None = None,
         strength: float = 1.0,
@@ -184,7 +201,7 @@ class FvKPlate:
         self.options_prefix = options_prefix
         self.petsc_options = la.MUMPS_LDLT | dict(petsc_options or {})
         self.edge_kinds = supports.check_edges(geometry, edges or {})
-        self.pins = tuple(pins)  # kept: a plate of another degree is built alike (adaptivity)
+        self.pins = _as_pins(pins)  # kept: a plate of another degree is built alike (adaptivity)
 
         msh = self.mesh
         element = basix.ufl.element("Lagrange", msh.basix_cell(), self.degree)
@@ -219,7 +236,7 @@ class FvKPlate:
         self._chords = None  # boundary_chords, computed at the first call
         self._checkpoint = Checkpoint(self)
         supports.check_point_terms(self)
-        self.bcs, self.n_free_airy = supports.boundary_conditions(self, pins)
+        self.bcs, self.n_free_airy = supports.boundary_conditions(self, self.pins)
         self.psi = self._solve_psi()
         self._build_forms()
         self.point_sources = self._build_point_sources()

@@ -5,6 +5,7 @@ checks what the package relies on, whatever the version underneath. (compat.mode
 read_msh are exercised by every geometry of the suite.)
 """
 
+import os
 import pathlib
 import subprocess
 import sys
@@ -53,6 +54,58 @@ def test_import_refuses_an_unsupported_dolfinx():
     assert result.returncode != 0
     assert "ImportError: fvk_dolfinx supports DOLFINx 0.9 to 0.11, but found DOLFINx 0.12.0" \
         in result.stderr, result.stderr[-2000:]
+
+
+# A real warning of the package: a core of radius 0.15 on cells of diameter 0.116 (> r_c / 2)
+# is accepted with a warning when the plate is built (defects.py, the core-resolution check).
+CORE_WARNING_SCRIPT = """
+import logging, sys, warnings
+{before}
+from mpi4py import MPI
+from fvk_dolfinx import EdgeDislocation, FvKPlate, Material, rectangle
+geo = rectangle(MPI.COMM_WORLD, size=(1.0, 1.0), h=0.1, points={{"o": (0.5, 0.5)}})
+FvKPlate(geo, Material(E=1.0, D=1.0), [EdgeDislocation("o", (0.01, 0.0), core_radius=0.15)],
+         edges={{"left": "clamped"}})
+warnings.warn("a warning of the user's own")
+"""
+CORE_WARNING = "cells of diameter 0.116 near a core of radius 0.15"
+
+
+def run_python(code: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(pathlib.Path(__file__).parents[1]))
+    env.pop("PYTHONWARNINGS", None)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, env=env)
+
+
+@pytest.mark.serial
+def test_warnings_reach_stderr_after_import():
+    """Issue 25 item 3: FFCx 0.9's import captures warnings into a logger nobody shows; after
+    `import fvk_dolfinx` the package's own warning and a user's warning reach stderr again
+    (failed before: stderr held neither on DOLFINx 0.9; 0.11 is unaffected)."""
+    result = run_python(CORE_WARNING_SCRIPT.format(before="import dolfinx  # FFCx captures"))
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert f"UserWarning: EdgeDislocation at (0.5, 0.5): {CORE_WARNING}" in result.stderr
+    assert "UserWarning: a warning of the user's own" in result.stderr
+    assert CORE_WARNING not in result.stdout
+
+
+@pytest.mark.serial
+def test_warning_filters_and_configured_logging_are_kept():
+    """A user's filter still silences the package's warning; a user who configured logging and
+    captures warnings (before importing the package) gets them in the log, not on stderr."""
+    ignore = 'warnings.filterwarnings("ignore", message=".*cells of diameter")'
+    result = run_python(CORE_WARNING_SCRIPT.format(before=ignore))
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert CORE_WARNING not in result.stderr + result.stdout
+    assert "UserWarning: a warning of the user's own" in result.stderr
+    logs = ('logging.basicConfig(stream=sys.stdout, format="LOG %(name)s: %(message)s")\n'
+            "logging.captureWarnings(True)")
+    result = run_python(CORE_WARNING_SCRIPT.format(before=logs))
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "LOG py.warnings: " in result.stdout
+    assert CORE_WARNING in result.stdout and "a warning of the user's own" in result.stdout
+    assert CORE_WARNING not in result.stderr and "a warning of the user's own" not in result.stderr
 
 
 @pytest.fixture(scope="module")

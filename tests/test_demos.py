@@ -2,15 +2,20 @@
 summaries are checked against the paper's claims."""
 
 import json
+import os
 import pathlib
 import runpy
+import subprocess
 import sys
 
 from mpi4py import MPI
 
 import pytest
 
-DEMOS = pathlib.Path(__file__).resolve().parents[1] / "demos"
+from fvk_dolfinx.io import demo_parser
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+DEMOS = ROOT / "demos"
 
 
 def run_demo(name: str, output: pathlib.Path, *args: str) -> dict:
@@ -73,3 +78,52 @@ def test_demo_disclination_growth(mpi_tmp_path):
     stable = [name for name, c in s["cases"].items() if c["stability"] == 0]
     assert len(stable) == 22, sorted(set(s["cases"]) - set(stable))
     assert (out / "disclgrowth1.png").exists() and (out / "disclgrowth2.png").exists()
+
+
+# --- the command line (issue 25): unknown arguments are refused, -o is --output -----------------
+def test_demo_parser_refuses_unknown_arguments(monkeypatch, capsys):
+    """``-o`` is ``--output``; a typo or an unknown option is argparse's error (exit 2, the
+    argument named) instead of being ignored (parse_known_args did, and the demo then wrote to
+    its default folder)."""
+    monkeypatch.delenv("FVK_DEMO_OUTPUT", raising=False)
+    monkeypatch.delenv("FVK_DEMO_H", raising=False)
+    parser = demo_parser("/somewhere/demos/demo_x.py", 0.1)
+    assert parser.parse_args([]).output == pathlib.Path("/somewhere/demos/output/demo_x")
+    for flag in ("-o", "--output"):
+        args = parser.parse_args([flag, "out/x", "--h", "0.2"])
+        assert args.output == pathlib.Path("out/x") and args.h == 0.2
+    for bad in (["--bogus"], ["--outptu", "out/x"], ["-snes_monitor"]):
+        with pytest.raises(SystemExit) as info:
+            parser.parse_args(bad)
+        assert info.value.code == 2
+        assert f"unrecognized arguments: {' '.join(bad)}" in capsys.readouterr().err
+
+
+def run_script(path: pathlib.Path, *args: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, str(path), *args], capture_output=True, text=True,
+                          timeout=600, env=env, cwd=ROOT)
+
+
+SCRIPTS = sorted(DEMOS.glob("*.py")) + sorted((ROOT / "docs" / "tutorial").glob("*.py"))
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("script", SCRIPTS, ids=[p.stem for p in SCRIPTS])
+def test_scripts_refuse_unknown_arguments(script, tmp_path):
+    """Every demo (and the gallery and tutorial scripts) with a typo exits with status 2 naming
+    it, before writing anything (a subprocess: serial only)."""
+    out = tmp_path / "out"
+    result = run_script(script, "--bogus", "--output", str(out))
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert "error: unrecognized arguments: --bogus" in result.stderr
+    assert not out.exists()
+
+
+@pytest.mark.serial
+def test_short_output_option_is_used(tmp_path):
+    """``demo.py -o DIR`` writes to DIR (it was ignored: the demo wrote to demos/output/)."""
+    out = tmp_path / "x"
+    result = run_script(DEMOS / "demo_dislocation_line.py", "--h", "0.3", "-o", str(out))
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert json.loads((out / "summary.json").read_text())["b"] > 0

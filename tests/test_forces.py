@@ -274,6 +274,36 @@ def test_two_ranks_equal_serial(comm):
     assert diff < 1e-7
 
 
+def test_clamped_edge_force_equals_free_edge(comm):
+    """A "clamped" edge clamps w only; Phi = d_n Phi = 0 (traction-free) as on a free edge, so
+    on the flat state the force on a defect 0.2 from it is the free-edge one (issue 25; what
+    docs/theory.md "Boundary conditions" says). Unit square, the left edge clamped / simply
+    supported (+ a pin) / free (+ three corner pins): w = 0 in each, and the same membrane
+    problem is solved, so the forces agree to round-off (measured: bitwise in serial, 2.2e-11
+    relative on 2 ranks, where MUMPS's reductions differ between the factorisations; bound
+    1e-9, far below any physical difference); the force points to the edge (attraction, the
+    image of a traction-free edge)."""
+    site = (0.2, 0.45)
+    geo = rectangle(comm, size=(1.0, 1.0), h=0.05, points={"o": site},
+                    refine={"o": (0.01, 0.15)})
+    holds = {"clamped": {"edges": {"left": "clamped"}},
+             "simply_supported": {"edges": {"left": "simply_supported"}, "pins": [(1.0, 1.0)]},
+             "free": {"pins": [(1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]}}
+    for defect in (EdgeDislocation("o", tuple(B * np.array(OBLIQUE))), WedgeDisclination("o", OM)):
+        forces = {}
+        for kind, kwargs in holds.items():
+            plate = FvKPlate(geo, Material(E, 1.0), [defect], **kwargs)
+            (f,) = defect_forces(flat_solve(plate))
+            forces[kind] = np.array(f["force"])
+            plate.destroy()
+        free = forces["free"]
+        say(comm, f"\n[clamped vs free edge {type(defect).__name__}] " + ", ".join(
+            f"{k} {v.tolist()}" for k, v in forces.items()))
+        for kind in ("clamped", "simply_supported"):
+            assert np.linalg.norm(forces[kind] - free) <= 1e-9 * np.linalg.norm(free), kind
+        assert free[0] < 0 and abs(free[0]) > abs(free[1])  # towards the left edge
+
+
 def test_bad_input(comm):
     """Clear refusals: an annulus reaching the boundary, holding the other defect, cutting a
     core; a Dirac defect moved on a built plate; plates with psi sources."""

@@ -317,6 +317,29 @@ def test_bad_input_messages(square_centre):
         FvKPlate(square_centre, mat, [], pins=CORNERS3, degree=1)
 
 
+def test_pins_none_means_no_pins(square_centre):
+    """Issue 25: ``pins=None`` is no pins (it raised a raw TypeError from tuple(None)): a plate
+    held by a clamped edge solves exactly as with ``pins=()``; a free plate with ``pins=None``
+    is refused for its rigid modes like one with ``pins=()``; a lone name or (x, y), which
+    would be read letter by letter or number by number, is refused naming the value."""
+    mat = Material(40, 0.01)
+    defects = [WedgeDisclination("centre", 0.1)]
+    states = [FvKPlate(square_centre, mat, defects, edges={"left": "clamped"}, pins=pins).solve()
+              for pins in (None, ())]
+    assert states[0].plate.pins == ()
+    # the same problem: bitwise the same solve in serial; MUMPS on 2 ranks is not bitwise
+    # reproducible from one factorisation to the next (reduction order), so round-off there
+    a, b = (s.u.x.array for s in states)
+    assert np.abs(a - b).max() <= 1e-10 * np.abs(b).max()
+    assert states[0].energies()["stretching"] > 0
+    with pytest.raises(ValueError, match="rigid modes"):
+        FvKPlate(square_centre, mat, defects, pins=None)
+    for lone in ("bottom_left", (1.0, 1.0), 3):
+        with pytest.raises(TypeError, match=r"pins = .* is not allowed; pins must be a list of "
+                                            r"points \(names or \(x, y\)\), e\.g\. pins=\["):
+            FvKPlate(square_centre, mat, defects, pins=lone)
+
+
 def test_newton_failure_keeps_last_good_state(square_centre):
     """Too few iterations: NewtonError names the reason, iteration and residual; the plate's
     state is put back to the initial guess."""

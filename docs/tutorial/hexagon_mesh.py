@@ -27,7 +27,7 @@ import gmsh
 parser = argparse.ArgumentParser(description="mesh the tutorial's hexagonal plate")
 parser.add_argument("--h", type=float, default=0.1, help="mesh size [l]")
 parser.add_argument("--output", type=pathlib.Path, default=pathlib.Path("."))
-args, _ = parser.parse_known_args()
+args = parser.parse_args()
 h = args.h
 crease_y = -0.5
 

@@ -25,7 +25,7 @@ from fvk_dolfinx.utils import rank0_print
 parser = argparse.ArgumentParser(description="solve the tutorial's hexagonal plate")
 parser.add_argument("--mesh", type=pathlib.Path, default=pathlib.Path("hexagon.msh"))
 parser.add_argument("--output", type=pathlib.Path, default=pathlib.Path("."))
-args, _ = parser.parse_known_args()
+args = parser.parse_args()
 comm = MPI.COMM_WORLD
 say = rank0_print(comm)
 
