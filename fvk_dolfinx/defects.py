@@ -325,8 +325,18 @@ class WedgeDisclination(_CoredPoint):
         return -plate.strength * plate.constant(self.angle) * g * plate.airy * dxc
 
 
+class _AirySource(Defect):
+    """A source of the compatibility equation, ``-int f Phi`` over a region or the plate, with
+    ``f`` the value of the dataclass field named by ``FIELD``."""
+
+    FIELD = ""
+
+    def energy(self, plate):
+        return _airy_source_energy(plate, getattr(self, self.FIELD), self.region)
+
+
 @dataclass(frozen=True)
-class DisclinationDensity(Defect):
+class DisclinationDensity(_AirySource):
     """A continuous wedge-disclination density ``Theta`` (number, UFL expression or callable).
 
     Energy term ``-int Theta Phi`` (the paper's first FvK equation with disclinations);
@@ -337,11 +347,9 @@ class DisclinationDensity(Defect):
         region: A region name of the geometry, or None for the whole plate.
     """
 
+    FIELD = "density"
     density: Any
     region: str | None = None
-
-    def energy(self, plate):
-        return _airy_source_energy(plate, self.density, self.region)
 
 
 @dataclass(eq=True)
@@ -466,7 +474,7 @@ class DislocationLoop(FoldLine):
 
 
 @dataclass(frozen=True)
-class StretchingGrowth(Defect):
+class StretchingGrowth(_AirySource):
     """Isotropic stretching growth (or point-defect density) ``q0 = Q I`` given by ``Lap Q``.
 
     ``laplacian``: Lap Q as a number, a UFL expression or a callable of x; on a named
@@ -482,11 +490,9 @@ class StretchingGrowth(Defect):
         StretchingGrowth(math.pi / 3)   # the paper's Lap Q = pi/3
     """
 
+    FIELD = "laplacian"
     laplacian: Any
     region: str | None = None
-
-    def energy(self, plate):
-        return _airy_source_energy(plate, self.laplacian, self.region)
 
 
 @dataclass(frozen=True)
