@@ -223,7 +223,7 @@ def _judge(case: Case, state, log) -> dict:
     """The state's numbers, with ``stable``, ``shallow``, ``diameter`` and ``advice`` (warnings
     logged)."""
     numbers = state_summary(state, case.output["probe_radius"])
-    try:  # configurational forces -dPi/dx_o on the point defects (issue 11, fvk_dolfinx.analysis.forces)
+    try:  # configurational forces -dPi/dx_o on the point defects (analysis.forces)
         numbers["defect_forces"] = defect_forces(state)
     except (ValueError, NotImplementedError) as e:  # raised on every rank alike
         numbers["defect_forces"] = f"not computed: {e}"
