@@ -36,6 +36,8 @@ import numpy as np
 import ufl
 from dolfinx import fem
 
+from fvk_dolfinx.utils import point_segment_distances
+
 __all__ = [
     "BendingGrowth",
     "Defect",
@@ -57,6 +59,8 @@ __all__ = [
     "cored_dislocation_energy",
     "core_refinement",
     "energy_mesh_dependence",
+    "CORE_FORCE_EXCLUSION",
+    "FORCE_CLEARANCE",
 ]
 
 
@@ -124,6 +128,11 @@ CORE_QUADRATURE_EXTRA = 4
 CORE_CELLS_PER_RADIUS = 4.0
 CORE_REFINE_EXTENT = 2.5  # the refined zone: within 2.5 r_c (the kernel's charge beyond: 2e-3)
 CORE_MASS_TOL = 1e-3  # refuse a core that loses more of its charge (boundary or quadrature)
+# The configurational force (analysis/forces.py) integrates over an annulus outside 4 r_c (the
+# kernel's charge beyond: exp(-16)); with two cells more (of r_c/4 near a core) and one clear,
+# a cored defect needs about FORCE_CLEARANCE r_c to the boundary (a warning when built closer).
+CORE_FORCE_EXCLUSION = 4.0
+FORCE_CLEARANCE = 5.0
 
 
 def core_kernel(x, site, core_radius):
@@ -276,6 +285,13 @@ class _CoredPoint(Defect):
                 f"{owner}: only {mass:.4f} of the core's charge lies in the "
                 f"plate (core_radius = {rc:g}); the core is cut by the boundary (keep the site "
                 f"at least {CORE_REFINE_EXTENT:g} r_c inside) or under-resolved")
+        gap = float(np.min(point_segment_distances(xy[:2], plate.boundary_chords()[0])))
+        if gap < FORCE_CLEARANCE * rc and plate.comm.rank == 0:
+            warnings.warn(f"{owner}: {gap:.4g} from the boundary, less than {FORCE_CLEARANCE:g} "
+                          f"r_c = {FORCE_CLEARANCE * rc:.4g}: its configurational force "
+                          f"(defect_forces) needs an annulus outside {CORE_FORCE_EXCLUSION:g} r_c "
+                          "and a few cells more inside the plate, and may not be computed here",
+                          stacklevel=stacklevel)
 
 
 @dataclass(eq=True)

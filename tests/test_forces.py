@@ -16,13 +16,30 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
+import ufl
+from dolfinx import fem
 from test_closed_forms import dislocation_airy
 
+from fvk_dolfinx.analysis.annulus import ForceLimitError
 from fvk_dolfinx.analysis.buckling import buckled_state
 from fvk_dolfinx.analysis.forces import annulus_force, defect_forces
 from fvk_dolfinx.analysis.relaxation import relax_defects
-from fvk_dolfinx.defects import EdgeDislocation, ScrewDislocation, WedgeDisclination
-from fvk_dolfinx.geometry import disc, rectangle
+from fvk_dolfinx.defects import (
+    CORE_QUADRATURE_EXTRA,
+    BendingGrowth,
+    Defect,
+    DisclinationDensity,
+    EdgeDislocation,
+    FoldLine,
+    PlasticDensities,
+    ReferenceShape,
+    ScrewDislocation,
+    StretchingGrowth,
+    TwistDisclination,
+    WedgeDisclination,
+    core_kernel,
+)
+from fvk_dolfinx.geometry import Circle, Segment, disc, rectangle
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
 
@@ -276,7 +293,8 @@ def test_two_ranks_equal_serial(comm):
 
 def test_bad_input(comm):
     """Clear refusals: an annulus reaching the boundary, holding the other defect, cutting a
-    core; a Dirac defect moved on a built plate; plates with psi sources."""
+    core; a Dirac defect moved on a built plate; a source whose energy forces.py does not know
+    (its position dependence would be missing)."""
     geo = disc(comm, radius=R, h=0.1, points={"a": (0.5, 0.0), "b": (0.2, 0.0)},
                refine={"b": (0.0125, 0.15)})
     plate = FvKPlate(geo, Material(E, 1.0), [EdgeDislocation("a", (B, 0.0)),
@@ -288,15 +306,20 @@ def test_bad_input(comm):
     with pytest.raises(ValueError, match="holds another defect"):
         defect_forces(state, radii={0: (0.1, 0.35)})
     with pytest.raises(ValueError, match="cuts the core"):
-        defect_forces(state, radii={1: (0.1, 0.14)})
+        defect_forces(state, radii={0: (0.03, 0.09), 1: (0.1, 0.14)})
     with pytest.raises(ValueError, match="only defects with a core_radius can move"):
         relax_defects(plate, [0])
     with pytest.raises(ValueError, match="is not a point defect"):
         relax_defects(plate, [5])
-    screw = FvKPlate(geo, Material(E, 1.0), [ScrewDislocation("a", B, core_radius=0.1)],
-                     edges={"boundary": "clamped"})
-    with pytest.raises(NotImplementedError, match="not supported"):
-        defect_forces(screw.solve())
+
+    class Custom(Defect):  # an energy forces.py cannot know
+        def energy(self, plate):
+            return 1e-3 * plate.deflection**4 * plate.dx()
+
+    custom = FvKPlate(geo, Material(E, 1.0), [EdgeDislocation("a", (B, 0.0)), Custom()],
+                      edges={"boundary": "clamped"})
+    with pytest.raises(NotImplementedError, match="the energy of Custom is not known"):
+        defect_forces(custom.solve())
 
 
 def test_relaxation_follows_the_closed_form_flow(comm, mpi_tmp_path):
@@ -415,3 +438,206 @@ def test_demo_defect_relaxation(mpi_tmp_path):
     for name in ("dislocation_flat.csv", "dislocation_buckled.csv", "disclination_pair.csv",
                  "defect_relaxation.png"):
         assert (mpi_tmp_path / name).stat().st_size > 100
+
+
+# --- sources fixed in space (issues 24, 25; forces.md §9, §10) ------------------------------
+
+SQ_SITE, SQ_RC = (0.4, 0.5), 0.02
+SQ_PINS = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)]
+SQ_ANNULI = [(0.1, 0.2), (0.1, 0.3), (0.15, 0.35)]
+
+
+@pytest.fixture(scope="module")
+def square():
+    """The issue's plate: a free unit square pinned at three corners, h = 0.08; cells of r_c / 4
+    at the defect's core and of 0.02 within 0.38 of it (where the annuli lie), a region
+    "patch", a fold-line curve at x = 0.88 and a refined site for a screw dislocation."""
+    return rectangle(MPI.COMM_WORLD, size=(1.0, 1.0), h=0.08,
+                     points={"o": SQ_SITE, "p": SQ_SITE, "s": (0.75, 0.3)},
+                     regions={"patch": Circle((0.62, 0.55), 0.15)},
+                     curves={"fold": Segment((0.88, 0.2), (0.88, 0.8))},
+                     refine={"o": (SQ_RC / 4, 0.06), "p": (0.02, 0.38), "s": (0.01, 0.1)})
+
+
+def energy_derivative_force(state, defect):
+    """``-dPi_h/dx_o`` of a cored defect moved on a fixed mesh, exactly: ``lam int grad g(x - o)
+    l(u)`` with l the defect's energy density per unit kernel, at the quadrature of Pi's core
+    term. Central differences of two solves approximate it (they agree to < 1e-3 below); unlike
+    the annulus it sees the core, so it is the independent reference of the derivative of the
+    discrete energy (not of the continuum force: the core's resolution enters it)."""
+    plate = state.plate
+    plate.set_state(state.u.x.petsc_vec, state.lam)
+    o = fem.Constant(plate.mesh, np.asarray(plate.site(defect.site)[:2], dtype=float))
+    g = core_kernel(plate.x, o, defect.core_radius)
+    if isinstance(defect, WedgeDisclination):
+        density = -defect.angle * plate.airy
+    else:
+        b1, b2 = defect.burgers
+        dphi = ufl.grad(plate.airy)
+        density = -2.0 * (b1 * dphi[1] - b2 * dphi[0])
+    dx = ufl.Measure("dx", plate.mesh,
+                     metadata={"quadrature_degree": 2 * plate.degree + CORE_QUADRATURE_EXTRA})
+    return np.array([plate.comm.allreduce(fem.assemble_scalar(fem.form(
+        plate.strength * ufl.grad(g)[k] * density * dx)), op=MPI.SUM) for k in range(2)])
+
+
+def _disclination():
+    return WedgeDisclination(SQ_SITE, 0.01, core_radius=SQ_RC)
+
+
+def _cap(x):
+    return 0.05 * ((x[0] - 0.6) ** 2 + 2 * (x[1] - 0.45) ** 2)
+
+
+FIXED = {  # name: () -> (defect, fixed sources, material); E = D = 1 unless stiff
+    "stretching growth": lambda: (_disclination(), [StretchingGrowth(0.5)], Material(1.0, 1.0)),
+    "bending growth": lambda: (_disclination(), [BendingGrowth(0.5)], Material(1.0, 1.0)),
+    "stiff bending growth": lambda: (_disclination(), [BendingGrowth(0.5)],
+                                     Material(3000.0, 1.0)),
+    "disclination density on a region": lambda: (
+        _disclination(), [DisclinationDensity(2.0, region="patch")], Material(1.0, 1.0)),
+    "plastic densities": lambda: (_disclination(), [PlasticDensities(
+        lambda_p=lambda x: 3 * x[0] * x[1] - 1, Omega_p=lambda x: 2 * ufl.sin(3 * x[0]) + x[1])],
+        Material(1.0, 1.0)),
+    "reference shape": lambda: (_disclination(), [ReferenceShape(_cap)], Material(1.0, 1.0)),
+    "stiff reference shape": lambda: (_disclination(), [ReferenceShape(_cap)],
+                                      Material(3000.0, 1.0)),
+    "twist disclination": lambda: (_disclination(), [TwistDisclination(
+        lambda x: 0.3 * ufl.exp(-((x[0] - 0.55) ** 2 + (x[1] - 0.5) ** 2) / 0.05))],
+        Material(1.0, 1.0)),
+    "screw dislocation": lambda: (_disclination(), [ScrewDislocation("s", 0.01, core_radius=0.04)],
+                                  Material(1.0, 1.0)),
+    "fold line": lambda: (_disclination(), [FoldLine("fold", 0.02)], Material(1.0, 1.0)),
+    "edge dislocation in graded growth": lambda: (
+        EdgeDislocation(SQ_SITE, (0.005, 0.002), core_radius=SQ_RC),
+        [StretchingGrowth(lambda x: 0.5 + x[0])], Material(1.0, 1.0)),
+}
+
+
+@pytest.mark.parametrize("name", list(FIXED))
+def test_force_with_fixed_sources(comm, square, name):
+    """The force on a cored defect (r_c = 0.02 at (0.4, 0.5) of the issue's square) with each kind
+    of source fixed in space, against the derivative of the discrete energy (exact, see
+    energy_derivative_force) and a central difference of two solves (d = 0.01, x): the default
+    annulus within 3% of |F| (measured <= 1.4e-2, the stiff bent plate; <= 2e-3 for the others;
+    the discretisation error of the annulus integral), three annuli within 2% of each other
+    (measured <= 4e-3), the central difference within 3e-3 of the exact derivative (measured
+    <= 6e-4: its O(d^2) truncation). Before issue 25 the growth forces were wrong (the issue's
+    -6.6e-5 for -8.8e-6 with StretchingGrowth(0.5), +6.6e-3 for -1.9e-7 with BendingGrowth) and
+    w0, psi were refused; without the background subtraction (forces.md §10) the bending growth
+    force has the wrong sign (checked)."""
+    defect, sources, material = FIXED[name]()
+    plate = FvKPlate(square, material, [defect] + sources, pins=SQ_PINS)
+    state = plate.solve(snes_options=SNES)
+    exact = energy_derivative_force(state, defect)
+    (f,) = defect_forces(state)
+    force = np.array(f["force"])
+    annuli = np.array([annulus_force(state, SQ_SITE, *r) for r in SQ_ANNULI])
+    raw = annulus_force(state, SQ_SITE, *SQ_ANNULI[1], background=False)
+    fd = energy_difference_force(plate, defect, SQ_SITE, 0.01, state, directions=(0,))[0]
+    scale = np.linalg.norm(exact)
+    err = np.linalg.norm(force - exact) / scale
+    spread = np.ptp(annuli, axis=0).max() / scale
+    say(comm, f"\n[fixed {name}] max|w| {state.max_abs_deflection():.3g}: annulus "
+        f"{force.tolist()} ({f['annulus']} {np.round(f['radii'], 4).tolist()}), derivative of "
+        f"the energy {exact.tolist()}, central difference F_x {fd:.6e}; rel. error {err:.2e}, "
+        f"spread {spread:.2e}; without the background {raw.tolist()}")
+    assert abs(fd - exact[0]) < 3e-3 * scale
+    assert err < 0.03 and spread < 0.02
+    if name == "bending growth":
+        assert raw[0] * exact[0] < 0 and np.linalg.norm(raw - exact) > 1.0 * scale
+
+
+@pytest.mark.serial
+def test_force_with_growth_buckled(comm, square):
+    """The issue's square with E = 3000, D = 1 and StretchingGrowth(0.5): past the threshold, a
+    stable buckled saddle (max|w| 0.03, from a saddle perturbation) with the cored disclination:
+    the annulus force within 2% of the derivative of the discrete energy (measured 5e-4), the
+    central difference (x) within 3e-3 of it, three annuli within 1% (measured 5e-4). The flat
+    state (unstable) has another force (printed). Serial (several Newton solves of the buckled
+    branch)."""
+    defect = _disclination()
+    plate = FvKPlate(square, Material(3000.0, 1.0), [defect, StretchingGrowth(0.5)],
+                     pins=SQ_PINS)
+    flat = plate.solve(snes_options=SNES)
+    f_flat = np.array(defect_forces(flat)[0]["force"])
+    state = plate.solve(flat, perturbation=lambda x: (x[0] - 0.5) ** 2 - (x[1] - 0.5) ** 2,
+                        amplitude=0.05, snes_options=SNES)
+    assert state.stability == 0 and state.max_abs_deflection() > 0.02
+    exact = energy_derivative_force(state, defect)
+    force = np.array(defect_forces(state)[0]["force"])
+    annuli = np.array([annulus_force(state, SQ_SITE, *r) for r in SQ_ANNULI])
+    fd = energy_difference_force(plate, defect, SQ_SITE, 0.01, state, directions=(0,))[0]
+    scale = np.linalg.norm(exact)
+    err = np.linalg.norm(force - exact) / scale
+    spread = np.ptp(annuli, axis=0).max() / scale
+    say(comm, f"\n[fixed buckled] max|w| {state.max_abs_deflection():.3g}: annulus "
+        f"{force.tolist()}, derivative {exact.tolist()}, central difference {fd:.6e}; rel. "
+        f"error {err:.2e}, spread {spread:.2e}; flat state's force {f_flat.tolist()}")
+    assert abs(fd - exact[0]) < 3e-3 * scale
+    assert err < 0.02 and spread < 0.01
+
+
+def test_fixed_sources_two_ranks_equal_serial(comm):
+    """Forces with growth, a reference shape and a twist density (the background solve
+    included) on COMM_WORLD and COMM_SELF agree to 1e-7."""
+    out = []
+    for c in (comm, MPI.COMM_SELF):
+        geo = rectangle(c, size=(1.0, 1.0), h=0.05, points={"o": SQ_SITE},
+                        refine={"o": (0.01, 0.1)})
+        defect = WedgeDisclination("o", 0.01, core_radius=0.04)
+        plate = FvKPlate(geo, Material(10.0, 1.0), [defect, StretchingGrowth(0.5),
+                                                   ReferenceShape(_cap),
+                                                   TwistDisclination(0.2)],
+                         pins=SQ_PINS, options_prefix="forces_fixed_ranks_")
+        out.append(np.array(defect_forces(plate.solve(snes_options=SNES))[0]["force"]))
+        plate.destroy()
+    diff = np.abs(out[0] - out[1]).max() / np.abs(out[1]).max()
+    say(comm, f"\n[fixed sources ranks] {comm.size} vs 1: {out[0].tolist()} ({diff:.2e})")
+    assert diff < 1e-7
+
+
+def test_site_force_of_a_density_blob(comm):
+    """sites=: a Gaussian disclination density (the kernel of a core of radius a) has the force
+    of the cored disclination of the same charge at its centre (two solves of the same
+    energy; measured 1e-8 relative), since it moves with the site; refused when the source
+    reaches the annulus (uniform growth) or fills it (a reference shape)."""
+    a, c = 0.05, np.array([0.3, 0.1])
+    geo = disc(comm, radius=R, h=0.1, points={"c": tuple(c)}, refine={"c": (a / 4, 0.5)})
+    blob = DisclinationDensity(lambda x: OM * core_kernel(x, c, a))
+    plate = FvKPlate(geo, Material(E, 1.0), [blob], edges={"boundary": "clamped"})
+    (f_blob,) = defect_forces(flat_solve(plate), sites=[c], radii=(0.25, 0.5))
+    cored = FvKPlate(geo, Material(E, 1.0), [WedgeDisclination("c", OM, core_radius=a)],
+                     edges={"boundary": "clamped"})
+    (f_core,) = defect_forces(flat_solve(cored), radii=(0.25, 0.5))
+    diff = np.linalg.norm(np.subtract(f_blob["force"], f_core["force"]))
+    say(comm, f"\n[site blob] {f_blob['force']} cored {f_core['force']} "
+        f"(closed form of the Dirac {disclination_force(c, OM).tolist()})")
+    assert diff < 1e-4 * np.linalg.norm(f_core["force"])
+    grown = FvKPlate(geo, Material(E, 1.0), [blob, StretchingGrowth(0.1)],
+                     edges={"boundary": "clamped"})
+    with pytest.raises(ValueError, match="reaches the annulus"):
+        defect_forces(flat_solve(grown), sites=[c], radii=(0.25, 0.5))
+    shell = FvKPlate(geo, Material(E, 1.0), [blob, ReferenceShape(lambda x: 0.01 * x[0] ** 2)],
+                     edges={"boundary": "clamped"})
+    with pytest.raises(NotImplementedError, match="reference shape w0"):
+        defect_forces(shell.solve(), sites=[c], radii=(0.25, 0.5))
+
+
+def test_pins_and_fold_lines_bound_the_annulus(comm):
+    """A pin and a fold line are sources fixed in space that the disc r < r2 must not hold: the
+    default annulus stops short of the pin 0.15 away; given radii reaching the pin or the fold
+    line (0.2 away) are refused, naming them."""
+    geo = rectangle(comm, size=(1.0, 1.0), h=0.025, points={"o": (0.5, 0.5), "pin": (0.65, 0.5)},
+                    curves={"fold": Segment((0.3, 0.1), (0.3, 0.9))})
+    plate = FvKPlate(geo, Material(E, 1.0), [WedgeDisclination("o", OM), FoldLine("fold", 0.01)],
+                     pins=["pin", (0.0, 0.0), (1.0, 0.0)])
+    state = plate.solve(snes_options=SNES)
+    (f,) = defect_forces(state)
+    assert f["radii"][1] < 0.15
+    with pytest.raises(ForceLimitError, match="the pin at"):
+        defect_forces(state, radii=(0.05, 0.16))
+    plate2 = FvKPlate(geo, Material(E, 1.0), [WedgeDisclination("o", OM), FoldLine("fold", 0.01)],
+                      pins=[(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)])
+    with pytest.raises(ForceLimitError, match="the fold line 'fold'"):
+        defect_forces(plate2.solve(snes_options=SNES), radii=(0.05, 0.21))

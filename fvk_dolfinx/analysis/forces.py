@@ -1,30 +1,31 @@
-"""Configurational (Eshelby, Peach-Koehler) forces on point defects (issue 11).
+"""Configurational (Eshelby, Peach-Koehler) forces on point defects (issues 11, 24, 25).
 
 The force on a defect at ``x_o`` is ``F = -dPi/dx_o`` at the equilibrium, flat or buckled.
 Because Pi is stationary in (w, Phi), only its explicit dependence on ``x_o`` counts, and
 Noether's identity for the density L of Pi (second-gradient in w and Phi) turns it into a flux
-of the energy-momentum tensor (docs/derivations/forces.md)
+of the energy-momentum tensor plus the terms of the sources fixed in space
+(docs/derivations/forces.md)
 
-    Sigma_kj = L delta_kj - P_j u_,k - Q_ij u_,ik + Q_ij,i u_,k      (summed over u = w, Phi)
+    Sigma_kj = L delta_kj - P_j u_,k - Q_ij u_,ik + Q_ij,i u_,k      (summed over the fields)
 
-    L = 1/2 M(w):Hess w - 1/2 N(Phi):Hess Phi + 1/2 grad w . cof(Hess Phi) grad w
-    P^w = cof(Hess Phi) grad w,  Q^w = M(w),  P^Phi = 0,  Q^Phi = -N(Phi) + 1/2 cof(grad w grad w)
+    L = 1/2 M(v):Hess v - 1/2 N(Phi):Hess Phi + 1/2 grad w . sigma grad w
+        - 1/2 grad w0 . sigma grad w0 - 1/2 grad psi . sigma grad psi,     v = w - w0,
 
-with ``div Sigma = 0`` wherever there is no source. Here L is Pi's own density, with the minus
-sign of the complementary stretching energy: that is what makes the flux ``-dPi/dx_o`` (and
-``Pi`` at an equilibrium is the physical energy bending + stretching). The flux through a
-circle about the defect is turned into a domain integral over an annulus ``r1 < r < r2`` with a
-smooth radial cut-off ``q`` (1 inside r1, 0 outside r2); integrating the third-derivative term
-by parts once leaves only the second derivatives a C0 element has cellwise:
+with the reference shape w0 and the screw/twist field psi as fields of their own. The flux
+through a circle about the defect is turned into a domain integral with a smooth radial cut-off
+``q`` (1 inside r1, 0 outside r2); integrating the third-derivative term by parts once leaves
+only the second derivatives a C0 element has cellwise:
 
-    F_k = -int [ L q_,k - (P.grad q) u_,k - 2 (Hess u Q grad q)_k - (Q:Hess q) u_,k ] dA.
+    F_k = -int [ L q_,k - (P.grad q) u_,k - 2 (Hess u Q grad q)_k - (Q:Hess q) u_,k ] dA
+          + int q [ s_Phi Phi_,k + s_w v_,k + w0_,k sigma:Hess v - psi_,k sigma:Hess psi ] dA.
 
-The integrand vanishes where ``grad q = 0``: the defect's own core, where the fields are
-singular and the discretisation is worst, never enters. Its self-field is symmetric about the
-core and carries no net flux; what the annulus measures is the field of everything else (other
-defects, the images of the free edges, buckling), as the continuum identity says it must. The
-annulus must hold no other source (checked for point defects and the boundary).
-
+The second line is what the sources fixed in space add (growth, densities, w0, psi: moving the
+defect does not move them): ``s_Phi``, ``s_w`` are the densities of the linear source terms
+``s_Phi Phi + s_w w`` of Pi. The first line's integrand vanishes where ``grad q = 0``: the
+defect's own core never enters it. Both lines carry the discretisation error of the fields;
+the part of the fixed sources' own field (the background) is removed by subtracting the same
+integral for the background state (the fixed sources alone), whose force is zero in the
+continuum. :mod:`fvk_dolfinx.analysis.annulus` chooses the annulus;
 :mod:`fvk_dolfinx.analysis.relaxation` moves the defects along these forces.
 """
 
@@ -34,78 +35,125 @@ import math
 import warnings
 import weakref
 from collections.abc import Sequence
-from typing import Any
 
-import dolfinx
 import numpy as np
 import ufl
 from dolfinx import fem
 
+from fvk_dolfinx import defects as sources
 from fvk_dolfinx import energy
-from fvk_dolfinx.defects import EdgeDislocation, ReferenceShape, WedgeDisclination
-from fvk_dolfinx.utils import boundary_segments, global_max, global_sum, point_segment_distances
+from fvk_dolfinx.analysis.annulus import (
+    CORE_EXCLUSION,
+    MIN_CELLS_ACROSS,
+    POINT_DEFECTS,
+    Annulus,
+    ForceLimitError,
+    check_annulus,
+    choose_annulus,
+    default_radii,
+    distance_to_boundary,
+    local_cell_size,
+    point_defects,
+)
+from fvk_dolfinx.newton import NewtonError
+from fvk_dolfinx.plate import FvKPlate
+from fvk_dolfinx.state import FvKState
+from fvk_dolfinx.utils import global_sum
 
 __all__ = [
+    "CORE_EXCLUSION",
+    "LINEAR_SOURCES",
     "POINT_DEFECTS",
+    "ForceLimitError",
     "annulus_force",
+    "background_state",
     "default_radii",
     "defect_forces",
     "distance_to_boundary",
     "energy_momentum_integrand",
+    "fixed_field_integrand",
     "point_defects",
 ]
 
-POINT_DEFECTS = (WedgeDisclination, EdgeDislocation)
-# Default annulus: r2 is this fraction of the free distance around the site (to the boundary
-# or half-way to the nearest other defect), r1 = R1_FRACTION * r2.
-R2_FRACTION = 0.8
-R1_FRACTION = 0.4
+# Sources whose energy is linear in (w, Phi), ``int s_w w + s_Phi Phi`` over the plate or a
+# region, fixed in space: their term in the force is ``int q (s_Phi Phi_,k + s_w v_,k)``.
+LINEAR_SOURCES = (sources.StretchingGrowth, sources.BendingGrowth, sources.DisclinationDensity,
+                  sources.PlasticDensities, sources.TwistDisclination)
+# Sources that enter the tensor as fields (w0 through ReferenceShape; psi through the screw
+# dislocation's and twist disclination's Poisson problem), fixed in space as well; fold lines
+# are sources on a curve, which the disc r < r2 must not reach (annulus.obstacles).
+FIXED_SOURCES = LINEAR_SOURCES + (sources.ReferenceShape, sources.ScrewDislocation,
+                                  sources.FoldLine)
+KNOWN_SOURCES = POINT_DEFECTS + FIXED_SOURCES
 # Quadrature degree 2k + 8 of the force integrals: the cut-off is not a polynomial (measured,
 # P3, septic cut-off: degrees 8 and 14 give errors 6e-6 and 8e-6 of the force).
 QUADRATURE_EXTRA = 8
-# A Gaussian core (defects.core_kernel, radius r_c) must lie inside r1: beyond 4 r_c it holds
-# exp(-16) = 1e-7 of its charge.
-CORE_EXCLUSION = 4.0
-# Cells across the annulus width below which a warning is given: with 1.4 the force between two
-# dislocations was 4% off, with 5 or more 0.3% (P2, measured; tests/test_forces.py).
-MIN_CELLS_ACROSS = 4.0
+# A field source inside r1 of a ``sites=`` point may move with it only if it does not reach
+# the annulus: at most this fraction of its squared density (over the disc r < r2) lies there.
+SITE_SOURCE_TOL = 1e-8
 
 
 # --- the tensor -----------------------------------------------------------------------------
 
 
-def energy_momentum_integrand(w, phi, D, E, nu, grad_q, hess_q):
+def _cof_outer(a):
+    """``cof(a a) = |a|^2 I - a a`` = d(a . cof(H) a)/dH for 2x2 H."""
+    return ufl.dot(a, a) * ufl.Identity(2) - ufl.outer(a, a)
+
+
+def energy_momentum_integrand(w, phi, D, E, nu, grad_q, hess_q, w0=None, psi=None):
     """The vector ``Sigma_kj q_,j`` (third derivatives integrated by parts), as UFL.
 
     Args:
         w, phi: deflection and Airy function (UFL, cellwise twice differentiable).
         D, E, nu: bending modulus, 2D Young's modulus, Poisson ratio.
         grad_q, hess_q: gradient and Hessian of the cut-off q (UFL).
+        w0: the reference shape of a shallow shell (scaled by the strength), or None.
+        psi: the field of screw dislocations and twist disclinations (scaled), or None.
 
     Returns:
         The 2-vector ``L grad q - sum_u [(P.grad q) grad u + 2 Hess u Q grad q
-        + (Q:Hess q) grad u]``; ``F = -int`` of it.
+        + (Q:Hess q) grad u]`` over u = w, Phi, w0, psi; ``F = -int`` of it plus
+        :func:`fixed_field_integrand` and the linear sources' terms.
     """
-    Hw, Hphi = energy.hessian(w), energy.hessian(phi)
-    gw, gphi = ufl.grad(w), ufl.grad(phi)
-    M = energy.bending_moments(w, D, nu)
+    v = w if w0 is None else w - w0
+    Hv, Hphi = energy.hessian(v), energy.hessian(phi)
+    gw = ufl.grad(w)
+    M = energy.bending_moments(v, D, nu)
     N = energy.membrane_compliance(phi, E, nu)
     sigma = energy.airy_stress(phi)
+    fixed = [ufl.grad(f) for f in (w0, psi) if f is not None]
     # Pi's density (docs/theory.md, "The functional", without the facet terms of the
-    # discretisation, which vanish for the continuum fields)
-    L = 0.5 * ufl.inner(M, Hw) - 0.5 * ufl.inner(N, Hphi) + 0.5 * ufl.dot(gw, ufl.dot(sigma, gw))
-    # conjugates dL/d(grad u) and dL/d(Hess u); d(a.cof(H)a)/dH = cof(a a) = |a|^2 I - a a
-    P_w = ufl.dot(sigma, gw)
-    Q_w = M
-    Q_phi = -N + 0.5 * (ufl.dot(gw, gw) * ufl.Identity(2) - ufl.outer(gw, gw))
-    out = L * grad_q - ufl.dot(P_w, grad_q) * gw
-    for g, H, Q in ((gw, Hw, Q_w), (gphi, Hphi, Q_phi)):
+    # discretisation, which vanish for the continuum fields, and without the linear sources)
+    L = 0.5 * ufl.inner(M, Hv) - 0.5 * ufl.inner(N, Hphi) + 0.5 * ufl.dot(gw, ufl.dot(sigma, gw))
+    Q_phi = -N + 0.5 * _cof_outer(gw)
+    out = -ufl.dot(ufl.dot(sigma, gw), grad_q) * gw
+    for g in fixed:  # -1/2 grad f . sigma grad f: P^f = -sigma grad f, Q^f = 0
+        L = L - 0.5 * ufl.dot(g, ufl.dot(sigma, g))
+        Q_phi = Q_phi - 0.5 * _cof_outer(g)
+        out = out + ufl.dot(ufl.dot(sigma, g), grad_q) * g
+    out = out + L * grad_q
+    # Q^w = M(v) and Q^w0 = -M(v) combine into v's terms
+    for g, H, Q in ((ufl.grad(v), Hv, M), (ufl.grad(phi), Hphi, Q_phi)):
         out = out - 2.0 * ufl.dot(H, ufl.dot(Q, grad_q)) - ufl.inner(Q, hess_q) * g
     return out
 
 
+def fixed_field_integrand(w, phi, q, w0=None, psi=None):
+    """``q (w0_,k sigma:Hess(w - w0) - psi_,k sigma:Hess psi)``: the explicit position
+    dependence through the fixed fields w0 and psi (their Euler-Lagrange expressions, the
+    w-equation used for w0's; docs/derivations/forces.md, section 9); zero without them."""
+    sigma = energy.airy_stress(phi)
+    out = ufl.as_vector([0.0, 0.0])
+    if w0 is not None:
+        out = out + q * ufl.inner(sigma, energy.hessian(w - w0)) * ufl.grad(w0)
+    if psi is not None:
+        out = out - q * ufl.inner(sigma, energy.hessian(psi)) * ufl.grad(psi)
+    return out
+
+
 def _cutoff(x, centre, r1, r2):
-    """Gradient and Hessian of the radial cut-off ``q = 1 - S((r - r1)/(r2 - r1))``.
+    """The radial cut-off ``q = 1 - S((r - r1)/(r2 - r1))``, its gradient and Hessian.
 
     S is the C3 septic smoothstep ``35 s^4 - 84 s^5 + 70 s^6 - 20 s^7``: Hess q is C1, so that
     the cells cut by r = r1, r2 are integrated accurately (the C2 quintic left quadrature
@@ -116,26 +164,86 @@ def _cutoff(x, centre, r1, r2):
     smooth = 1.0 - (35.0 * s**4 - 84.0 * s**5 + 70.0 * s**6 - 20.0 * s**7)
     q = ufl.conditional(ufl.lt(s, 0.0), 1.0, ufl.conditional(ufl.gt(s, 1.0), 0.0, smooth))
     grad_q = ufl.grad(q)  # UFL differentiates the branches of the conditionals
-    return grad_q, ufl.grad(grad_q)
+    return q, grad_q, ufl.grad(grad_q)
+
+
+def _fixed_fields(plate):
+    """(w0, psi) of the plate, scaled by its strength as in its Pi (None where absent)."""
+    shapes = [s for d in plate.defects if (s := d.reference_shape(plate)) is not None]
+    w0 = plate.strength * sum(shapes) if shapes else None
+    psi = plate.strength * plate.psi if plate.psi is not None else None
+    return w0, psi
+
+
+def _linear_source_integrals(plate, fields, qdeg):
+    """The linear sources' energy integrals with (w, Phi) replaced by ``fields`` (a 2-vector
+    of UFL), at quadrature degree qdeg: ``int s_w fields[0] + s_Phi fields[1]``."""
+    out = []
+    for d in plate.defects:
+        if isinstance(d, LINEAR_SOURCES) and (form := d.energy(plate)) is not None:
+            for ig in form.integrals():
+                integrand = ufl.replace(ig.integrand(), {plate.evaluation_point: fields})
+                out.append(ig.reconstruct(integrand=integrand,
+                                          metadata={"quadrature_degree": qdeg}))
+    return out
 
 
 class _ForceForms:
-    """Compiled force forms of one plate, with the site and radii as Constants."""
+    """Compiled force forms of one plate (on its evaluation point), site and radii as
+    Constants: ``forms`` the force on the point defects (sources fixed in space), ``flux``
+    the flux alone (``sites=``: the sources inside r1 move with the site) and ``source_check``
+    the linear sources' squared density on the annulus and on the disc."""
 
     def __init__(self, plate):
         msh = plate.mesh
-        self.u = fem.Function(plate.W)
         self.site = fem.Constant(msh, np.zeros(2))
         self.r1 = fem.Constant(msh, 0.1)
         self.r2 = fem.Constant(msh, 0.2)
         x = ufl.SpatialCoordinate(msh)
-        grad_q, hess_q = _cutoff(x, self.site, self.r1, self.r2)
-        w, phi = ufl.split(self.u)
-        vec = energy_momentum_integrand(w, phi, plate.D, plate.E, plate.nu, grad_q, hess_q)
+        q, grad_q, hess_q = _cutoff(x, self.site, self.r1, self.r2)
+        w, phi = plate.deflection, plate.airy
+        w0, psi = _fixed_fields(plate)
+        self.fixed_fields = w0 is not None or psi is not None
+        flux = -energy_momentum_integrand(w, phi, plate.D, plate.E, plate.nu, grad_q, hess_q,
+                                          w0=w0, psi=psi)
+        fixed = fixed_field_integrand(w, phi, q, w0=w0, psi=psi)
         qdeg = QUADRATURE_EXTRA + 2 * plate.degree
-        dx = ufl.Measure("dx", msh, metadata={"quadrature_degree": qdeg})
-        self.forms = [fem.form(-vec[k] * dx) for k in range(2)]
+        # the plate's source measure (one subdomain_data per integral type) at degree qdeg
+        dx = plate.dx().reconstruct(metadata={"quadrature_degree": qdeg})
+        v = w if w0 is None else w - w0
+        self.forms, self.flux = [], []
+        for k in range(2):
+            moved = ufl.as_vector([q * ufl.grad(v)[k], q * ufl.grad(phi)[k]])
+            lin = _linear_source_integrals(plate, moved, qdeg)
+            own = list(((flux[k] + fixed[k]) * dx).integrals())
+            self.forms.append(fem.form(ufl.Form(own + lin)))
+            self.flux.append(fem.form(flux[k] * dx))
+        self.source_check = self._source_check(plate, x, qdeg)
         self.comm = plate.comm
+        self.plate = weakref.proxy(plate)
+
+    def _source_check(self, plate, x, qdeg):
+        """Forms of ``int s^2`` over the annulus and over the disc r < r2 (each field's
+        sources), or None without linear sources."""
+        d = x - self.site
+        r = ufl.sqrt(ufl.dot(d, d))
+        ring = ufl.conditional(ufl.And(ufl.gt(r, self.r1), ufl.lt(r, self.r2)), 1.0, 0.0)
+        disc = ufl.conditional(ufl.lt(r, self.r2), 1.0, 0.0)
+        out = []
+        for unit in (ufl.as_vector([1.0, 0.0]), ufl.as_vector([0.0, 1.0])):
+            integrals = _linear_source_integrals(plate, unit, qdeg)
+            if integrals:
+                out.append([fem.form(ufl.Form([ig.reconstruct(integrand=ig.integrand()**2 * chi)
+                                               for ig in integrals])) for chi in (ring, disc)])
+        return out or None
+
+    def load(self, state, site, r1, r2, lam=None) -> None:
+        self.plate.set_state(state.u.x.petsc_vec, state.lam if lam is None else lam)
+        self.site.value[:] = np.asarray(site, dtype=float).ravel()[:2]
+        self.r1.value, self.r2.value = r1, r2
+
+    def assemble(self, forms) -> np.ndarray:
+        return np.array([global_sum(self.comm, fem.assemble_scalar(f)) for f in forms])
 
 
 _FORMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -148,20 +256,25 @@ def _forms(plate) -> _ForceForms:
 
 
 def _check_plate(plate) -> None:
-    if plate.psi is not None or any(isinstance(d, ReferenceShape) for d in plate.defects):
-        raise NotImplementedError(
-            "defect forces: plates with a screw dislocation, twist disclination (psi) or a "
-            "reference shape w0 are not supported; their coupling terms are not in the "
-            "energy-momentum tensor of forces.py")
+    for d in plate.defects:
+        if not isinstance(d, KNOWN_SOURCES):
+            raise NotImplementedError(
+                f"defect forces: the energy of {type(d).__name__} is not known to forces.py "
+                "(its position dependence would be missing from the force); the supported "
+                "sources are " + ", ".join(c.__name__ for c in KNOWN_SOURCES))
 
 
-def annulus_force(state, site, r1: float, r2: float) -> np.ndarray:
-    """``F = -dPi/dx_o`` of whatever source lies inside ``r < r1`` about ``site`` (collective).
+def annulus_force(state, site, r1: float, r2: float, background=None) -> np.ndarray:
+    """``F = -dPi/dx_o`` of the point defects inside ``r < r1`` about ``site``, the plate's
+    field sources (growth, densities, w0, psi) fixed in space (collective).
 
     Args:
         state: an :class:`~fvk_dolfinx.state.FvKState` (an equilibrium).
         site: ``(x, y)``.
-        r1, r2: the annulus, ``0 < r1 < r2``; it must lie in the plate and hold no source.
+        r1, r2: the annulus, ``0 < r1 < r2``; it must lie in the plate and hold no point
+            defect, and the disc ``r < r2`` no pin or fold line.
+        background: False (nothing subtracted), None (the plate's :func:`background_state`,
+            computed once per plate and strength), or a state of the background to subtract.
 
     Returns:
         ``(F_x, F_y)``, the same on every rank.
@@ -172,103 +285,159 @@ def annulus_force(state, site, r1: float, r2: float) -> np.ndarray:
         raise ValueError(f"annulus radii r1 = {r1!r}, r2 = {r2!r} are not allowed; "
                          "0 < r1 < r2 is required")
     ff = _forms(plate)
-    ff.u.x.array[:] = state.u.x.array
-    ff.site.value[:] = np.asarray(site, dtype=float).ravel()[:2]
-    ff.r1.value, ff.r2.value = r1, r2
-    return np.array([global_sum(ff.comm, fem.assemble_scalar(f)) for f in ff.forms])
+    ff.load(state, site, r1, r2)
+    F = ff.assemble(ff.forms)
+    bg = _background(state, background)
+    if bg is not None:
+        ff.load(bg, site, r1, r2, lam=state.lam)
+        F = F - ff.assemble(ff.forms)
+    return F
 
 
-# --- sites, distances, defaults -----------------------------------------------------------
+def _site_force(state, site, r1, r2) -> np.ndarray:
+    """The flux alone: the force on everything inside r1 (``sites=``), refused where a field
+    source reaches the annulus or the plate has w0 or psi."""
+    plate = state.plate
+    ff = _forms(plate)
+    if ff.fixed_fields:
+        raise NotImplementedError(
+            "defect forces with sites=: the plate has a reference shape w0 or a psi field "
+            "(screw dislocation, twist disclination), which fill the annulus and cannot move "
+            "with the site; measure the plate's point defects instead (sites=None)")
+    ff.load(state, site, r1, r2)
+    for ring, disc in ff.source_check or ():
+        inside = global_sum(ff.comm, fem.assemble_scalar(disc))
+        if inside > 0 and global_sum(ff.comm, fem.assemble_scalar(ring)) > SITE_SOURCE_TOL * inside:
+            raise ValueError(
+                f"defect forces with sites=: a field source (growth or density) reaches the "
+                f"annulus ({r1:.4g}, {r2:.4g}) about {tuple(float(c) for c in site)}; the force "
+                "on a site is that on what lies inside r1, which must not reach the annulus "
+                "(choose other radii, or sites=None for the point defects' forces)")
+    return ff.assemble(ff.flux)
 
 
-_SEGMENTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# --- the background of the fixed sources -------------------------------------------------------
 
 
-def distance_to_boundary(plate, point) -> float:
-    """Distance from a point to the plate's boundary (the mesh's boundary facets; collective
-    at the first call for a mesh, which gathers them)."""
-    if plate.mesh not in _SEGMENTS:
-        _SEGMENTS[plate.mesh] = boundary_segments(plate.mesh)[0]
-    p = np.asarray(point, dtype=float).ravel()[:2]
-    return float(np.min(point_segment_distances(p, _SEGMENTS[plate.mesh])))
+_BACKGROUNDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def point_defects(plate) -> list[tuple[int, Any, np.ndarray]]:
-    """(index in plate.defects, defect, site (x, y)) of every point defect of the plate."""
-    return [(i, d, plate.site(d.site)[:2]) for i, d in enumerate(plate.defects)
-            if isinstance(d, POINT_DEFECTS)]
+def background_state(plate, lam: float | None = None, initial=None,
+                     snes_options: dict | None = None) -> FvKState | None:
+    """The equilibrium of the plate's sources fixed in space alone (its point defects removed),
+    at strength ``lam`` (default plate.lam); None if the plate has none (collective).
+
+    Its annulus force is zero in the continuum (it holds no defect); for the discrete fields
+    it is the discretisation residual of the background's own field, which
+    :func:`defect_forces` subtracts (docs/derivations/forces.md, section 10): without it a
+    weak defect in a strong growth field gets a force of the background's size.
+
+    Args:
+        plate: the plate (its mesh, degree, material, edges, pins and fixed sources are used).
+        lam: the strength.
+        initial: the first guess (an FvKState or Function of the plate's space; a state of
+            the plate itself is the natural one: the same branch); if Newton fails from it,
+            the flat start is tried.
+        snes_options: overrides of the SNES defaults.
+
+    Raises:
+        ValueError: Newton fails from both starts.
+    """
+    kept = [d for d in plate.defects if not isinstance(d, POINT_DEFECTS)]
+    if not any(isinstance(d, FIXED_SOURCES) for d in kept):
+        return None
+    lam = plate.lam if lam is None else float(lam)
+    bg = FvKPlate(plate.geometry, plate.material, kept, edges=plate.edge_kinds, pins=plate.pins,
+                  degree=plate.degree, beta=plate.beta, strength=lam,
+                  petsc_options=plate.petsc_options,
+                  options_prefix=plate.options_prefix + "background_")
+    source = initial.u if isinstance(initial, FvKState) else initial
+    errors = []
+    for start in ([source] if source is not None else []) + [None]:
+        bg.lam = lam
+        guess = None
+        if start is not None:
+            guess = fem.Function(bg.W)
+            guess.x.array[:] = start.x.array
+        try:
+            return bg.solve(guess, snes_options=snes_options)
+        except NewtonError as e:
+            errors.append(str(e))
+    raise ValueError("defect forces: the background state (the plate's fixed sources without "
+                     "its point defects, whose discretisation residual the force subtracts) "
+                     "did not converge: " + "; ".join(errors))
+
+
+def _background(state, background):
+    """The background state to subtract for this state (None: nothing to subtract)."""
+    if background is False:
+        return None
+    plate = state.plate
+    if background is not None:
+        if background.u.x.array.shape != state.u.x.array.shape:
+            raise ValueError("defect forces: background= must be a state on the same mesh and "
+                             "degree as the state")
+        return background
+    cache = _BACKGROUNDS.setdefault(plate, {})
+    if state.lam not in cache:
+        cache[state.lam] = background_state(plate, state.lam, initial=state)
+    return cache[state.lam]
+
+
+# --- the user's entry point -------------------------------------------------------------------
 
 
 def _core(defect) -> float:
     return float(getattr(defect, "core_radius", None) or 0.0)
 
 
-def default_radii(plate, site, others: Sequence, core: float = 0.0) -> tuple[float, float]:
-    """The annulus about ``site``: r2 = 0.8 x the free distance, r1 = max(0.4 r2, 4 r_c).
-
-    The free distance is the smaller of the distance to the boundary and half the distance to
-    the nearest of ``others`` (pairs (site, core radius) of the other sources).
-    """
-    free = distance_to_boundary(plate, site)
-    for o, rc in others:
-        dist = float(np.linalg.norm(np.asarray(o)[:2] - np.asarray(site)[:2]))
-        free = min(free, 0.5 * dist, dist - CORE_EXCLUSION * rc)
-    r2 = R2_FRACTION * free
-    return max(R1_FRACTION * r2, CORE_EXCLUSION * core), r2
-
-
-def _check_annulus(plate, site, r1, r2, others, core=0.0) -> None:
-    where = tuple(float(c) for c in np.round(site, 6))
-    if not (0 < r1 < r2 and math.isfinite(r2)):
-        raise ValueError(f"annulus about {where}: r1 = {r1!r}, r2 = {r2!r} are not allowed; "
-                         "0 < r1 < r2 is required (is the defect too close to the boundary or "
-                         "to another defect for its core?)")
-    if r1 < CORE_EXCLUSION * core:
-        raise ValueError(f"annulus about {where}: r1 = {r1:g} cuts the core (core_radius "
-                         f"{core:g}); r1 >= {CORE_EXCLUSION:g} core_radius is required")
-    gap = distance_to_boundary(plate, site)
-    if r2 >= gap:
-        raise ValueError(f"annulus r2 = {r2:g} about {where} reaches the boundary "
-                         f"(distance {gap:g}); choose r2 < {gap:g}")
-    for o, rc in others:
-        dist = float(np.linalg.norm(np.asarray(o)[:2] - np.asarray(site)[:2]))
-        if r2 >= dist - CORE_EXCLUSION * rc:
-            raise ValueError(f"annulus r2 = {r2:g} about {where} holds another defect at "
-                             f"{tuple(float(c) for c in np.round(o[:2], 6))} (distance {dist:g}"
-                             f", core {rc:g}); the annulus must hold no other source")
-
-
-def _largest_cell(plate, site, r2) -> float:
-    """Largest diameter of the cells whose midpoints lie within r2 of the site (collective)."""
-    msh = plate.mesh
-    tdim = msh.topology.dim
-    cells = np.arange(msh.topology.index_map(tdim).size_local, dtype=np.int32)
-    diam = msh.h(tdim, cells)
-    mid = dolfinx.mesh.compute_midpoints(msh, tdim, cells)[:, :2]
-    near = np.linalg.norm(mid - np.asarray(site)[:2], axis=1) < r2
-    return global_max(plate.comm, float(diam[near].max()) if near.any() else 0.0)
-
-
-# --- the user's entry point -------------------------------------------------------------------
+def _annulus(plate, radii, index, site, others, core) -> Annulus:
+    if isinstance(radii, dict) and index in radii:
+        r1, r2 = radii[index]
+    elif radii is not None and not isinstance(radii, dict):
+        r1, r2 = radii
+    else:
+        return choose_annulus(plate, site, core, others, index)
+    check_annulus(plate, site, r1, r2, others, core, index)
+    return Annulus(float(r1), float(r2), local_cell_size(plate, site, r2), "given")
 
 
 def defect_forces(state, radii: dict | tuple[float, float] | None = None,
-                  sites: Sequence | None = None) -> list[dict]:
+                  sites: Sequence | None = None, indices=None, background=None) -> list[dict]:
     """The configurational force ``F = -dPi/dx_o`` on every point defect (collective).
+
+    Every source of the plate counts: other defects, growth (stretching, bending),
+    disclination and plastic densities, a reference shape w0, screw dislocations and twist
+    disclinations (through psi), fold lines (kept outside the annulus' disc), pins; the
+    sources fixed in space stay where they are as the defect moves.
 
     Args:
         state: an equilibrium :class:`~fvk_dolfinx.state.FvKState`, flat or buckled.
         radii: the annulus ``(r1, r2)`` for every defect, or a dict index -> (r1, r2); default
-            :func:`default_radii` (0.8 x the free distance around the defect, r1 = 0.4 r2).
+            :func:`~fvk_dolfinx.analysis.annulus.choose_annulus` (0.8 x the free distance
+            around the defect, r1 = max(0.4 r2, 4 r_c); the widest annulus left near an
+            obstacle).
         sites: instead of the plate's point defects (WedgeDisclination, EdgeDislocation),
             the centres ``(x, y)`` of any sources to measure (a smooth core, a density): the
-            force on what lies inside r1 of each.
+            force on what lies inside r1 of each, which moves with it (a field source must
+            not reach the annulus; plates with w0 or psi are refused).
+        indices: only the point defects of these indices (all others still bound the
+            annuli); None: every one.
+        background: the state of the fixed sources alone whose annulus integral (a pure
+            discretisation residual) is subtracted: None computes it once per plate and
+            strength (:func:`background_state`; nothing for a plate without fixed sources),
+            False subtracts nothing. Not used with ``sites=``.
 
     Returns:
         One dict per defect: ``index`` (in plate.defects, or in ``sites``), ``kind``,
-        ``site``, ``force`` ``[F_x, F_y]``, ``radii`` ``[r1, r2]``, and for an edge
+        ``site``, ``force`` ``[F_x, F_y]``, ``radii`` ``[r1, r2]``, ``cells_across``,
+        ``annulus`` ("default", "widest" near an obstacle, or "given"), and for an edge
         dislocation ``glide`` (the component along its Burgers vector) and ``climb`` (along
         ``e3 x m``).
+
+    Raises:
+        ForceLimitError: a defect too close to an obstacle for any annulus (a ValueError).
+        NotImplementedError: a source whose energy forces.py does not know.
     """
     plate = state.plate
     _check_plate(plate)
@@ -276,30 +445,28 @@ def defect_forces(state, radii: dict | tuple[float, float] | None = None,
         entries = point_defects(plate)
     else:
         entries = [(i, None, np.asarray(s, dtype=float).ravel()[:2]) for i, s in enumerate(sites)]
-    all_sites = [(s, _core(d)) for _, d, s in entries]
+    all_sites = [(s, _core(d), i) for i, d, s in entries]
     out = []
     for k, (index, defect, site) in enumerate(entries):
+        if indices is not None and index not in indices:
+            continue
         others = all_sites[:k] + all_sites[k + 1:]
-        if isinstance(radii, dict) and index in radii:
-            r1, r2 = radii[index]
-        elif radii is not None and not isinstance(radii, dict):
-            r1, r2 = radii
-        else:
-            r1, r2 = default_radii(plate, site, others, _core(defect))
-        _check_annulus(plate, site, r1, r2, others, _core(defect))
-        F = annulus_force(state, site, r1, r2)
-        cells = (r2 - r1) / _largest_cell(plate, site, r2)
-        if cells < MIN_CELLS_ACROSS:
+        a = _annulus(plate, radii, index, site, others, _core(defect))
+        F = (annulus_force(state, site, a.r1, a.r2, background) if sites is None
+             else _site_force(state, site, a.r1, a.r2))
+        if a.cells_across < MIN_CELLS_ACROSS:
             warnings.warn(f"defect force at {tuple(float(c) for c in site)}: the annulus "
-                          f"({r1:.3g}, {r2:.3g}) is only {cells:.1f} cells wide; refine the mesh "
-                          f"there (>= {MIN_CELLS_ACROSS:g} cells) for an accurate force",
-                          stacklevel=2)
+                          f"({a.r1:.3g}, {a.r2:.3g}) is only {a.cells_across:.1f} cells wide; "
+                          f"refine the mesh there (>= {MIN_CELLS_ACROSS:g} cells) for an "
+                          "accurate force", stacklevel=2)
         item = {"index": index, "kind": type(defect).__name__ if defect is not None else "site",
                 "site": [float(site[0]), float(site[1])], "force": [float(F[0]), float(F[1])],
-                "radii": [float(r1), float(r2)], "cells_across": float(cells)}
-        if isinstance(defect, EdgeDislocation):
+                "radii": [a.r1, a.r2], "cells_across": float(a.cells_across),
+                "annulus": a.mode}
+        if isinstance(defect, sources.EdgeDislocation):
             m = np.asarray(defect.burgers) / max(np.linalg.norm(defect.burgers), 1e-300)
             item["glide"] = float(F @ m)
             item["climb"] = float(F @ np.array([-m[1], m[0]]))
         out.append(item)
     return out
+
