@@ -115,11 +115,12 @@ say(f"[pair] stopped: {pair.reason} after {len(pair.rows) - 1} steps; stability 
 
 # %% [markdown]
 # What to look for (measured at the default h = 0.1): at the start the buckled dislocation
-# feels about half the flat glide force per b^2 (1.30 vs 2.79): buckling relaxes the in-plane
+# feels about half the flat glide force per b^2 (1.26 vs 2.75): buckling relaxes the in-plane
 # stress that the free edge's image acts on. As it nears the edge the buckling fades
 # (max |w| 0.12 -> 0 at x = 1.7) and the force per b^2 joins the flat curve. The ``pi`` column
 # of the tables jitters with the mesh (a Dirac dislocation's core energy depends on where it
-# sits in a cell, issue 16); the forces, which leave the core out, do not.
+# sits in a cell, issue 16; a step where it rose is flagged, ``energy_rose`` in summary.json);
+# the forces, which leave the core out, do not.
 #
 # ## Picture and summary
 
@@ -165,6 +166,8 @@ def last(path, i=0):
 summary = {
     "h": h, "E": E, "D": D, "nu": nu,
     "dislocation": {label: {"b": b, "reason": paths[label].reason,
+                            "event": paths[label].event,
+                            "energy_rose": paths[label].energy_rose,
                             "steps": len(paths[label].rows) - 1,
                             "start_force": [paths[label].rows[0]["Fx0"],
                                             paths[label].rows[0]["Fy0"]],
@@ -172,7 +175,8 @@ summary = {
                             "end": last(paths[label]),
                             "stability_end": paths[label].state.stability}
                     for label, b in (("flat", B_FLAT), ("buckled", B_BUCKLED))},
-    "disclination_pair": {"angle": ANGLE, "reason": pair.reason, "steps": len(pair.rows) - 1,
+    "disclination_pair": {"angle": ANGLE, "reason": pair.reason, "event": pair.event,
+                          "energy_rose": pair.energy_rose, "steps": len(pair.rows) - 1,
                           "start_force": [pair.rows[0]["Fx0"], pair.rows[0]["Fx1"]],
                           "stability_end": pair.state.stability,
                           "end": [last(pair, 0), last(pair, 1)]},

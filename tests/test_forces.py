@@ -413,8 +413,8 @@ def test_finite_difference_of_the_energy_buckled(comm):
 @pytest.mark.serial
 def test_demo_defect_relaxation(mpi_tmp_path):
     """The demo at h = 0.2, two steps: the free edge x = 2 pulls the released dislocation (flat
-    and buckled), buckling lowers the glide force per b^2 (measured at the demo's h = 0.1: 2.79
-    flat, 1.30 buckled), the opposite disclinations attract; the tables and the picture are
+    and buckled), buckling lowers the glide force per b^2 (measured at the demo's h = 0.1: 2.75
+    flat, 1.26 buckled), the opposite disclinations attract; the tables and the picture are
     written. Serial (three relaxation runs)."""
     import json
     import pathlib

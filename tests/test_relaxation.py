@@ -240,3 +240,60 @@ def test_solver_failure_and_unresolved_site_end_the_path(comm):
     say(comm, f"\n[mesh event] {path.reason}: {path.event['message'][:120]}")
     assert path.reason == "mesh" and path.event["defects"] == [0]
     assert tuple(defect.site) == (path.rows[-1]["x0"], path.rows[-1]["y0"])
+
+
+NEAR_EDGE_CASE = """
+[case]
+name = "near_edge"
+
+[geometry]
+builder = "rectangle"
+size = [1.0, 1.0]
+h = 0.1
+points = { o = [0.97, 0.3], c = [0.3, 0.5] }
+refine = { o = [0.02, 0.2], c = [0.02, 0.2] }
+
+[material]
+E = 1.0
+D = 1.0
+
+[[defects]]
+type = "edge_dislocation"
+site = "o"
+burgers = [0.01, 0.0]
+
+[[defects]]
+type = "wedge_disclination"
+site = "c"
+angle = 0.01
+
+[[defects]]
+type = "stretching_growth"
+laplacian = 0.5
+
+[supports]
+pins = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]
+"""
+
+
+def test_case_json_says_why_a_force_is_not_computed(mpi_tmp_path):
+    """A case whose Dirac dislocation sits 0.03 from the edge (closer than the four cells its
+    force needs on this mesh): the summary JSON carries "not computed: <reason>" naming the
+    defect and the boundary, never a number; with the dislocation moved inside, the list of
+    forces (with the growth's terms) is written."""
+    from test_cases import write_case
+
+    from fvk_dolfinx import cases
+
+    case = cases.load_case(write_case(mpi_tmp_path, NEAR_EDGE_CASE))
+    summary = cases.run_case(case, output=mpi_tmp_path / "near", quiet=True, pictures=False,
+                             fields=False)
+    forces = summary["defect_forces"]
+    assert isinstance(forces, str) and forces.startswith("not computed: ")
+    assert "defect 0" in forces and "the boundary is at distance 0.03" in forces
+    inside = cases.load_case(write_case(mpi_tmp_path, NEAR_EDGE_CASE.replace(
+        "o = [0.97, 0.3]", "o = [0.75, 0.3]"), name="inside.toml"))
+    summary = cases.run_case(inside, output=mpi_tmp_path / "inside", quiet=True,
+                             pictures=False, fields=False)
+    assert [f["index"] for f in summary["defect_forces"]] == [0, 1]
+    assert all(np.all(np.isfinite(f["force"])) for f in summary["defect_forces"])
