@@ -26,8 +26,8 @@ from fvk_dolfinx.defects import (
 )
 from fvk_dolfinx.geometry import Segment, disc
 from fvk_dolfinx.material import Material
-from fvk_dolfinx.newton import NewtonError
 from fvk_dolfinx.plate import FvKPlate
+from fvk_dolfinx.solvers.newton import NewtonError
 
 B, RC = 0.01, 0.04
 SNES = {"snes_rtol": 1e-10}

@@ -55,8 +55,8 @@ from fvk_dolfinx.analysis.annulus import (
     local_cell_size,
     point_defects,
 )
-from fvk_dolfinx.newton import NewtonError
 from fvk_dolfinx.plate import FvKPlate
+from fvk_dolfinx.solvers.newton import NewtonError
 from fvk_dolfinx.state import FvKState
 from fvk_dolfinx.utils import global_sum
 

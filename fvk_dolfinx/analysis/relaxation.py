@@ -33,8 +33,8 @@ from fvk_dolfinx.analysis.annulus import (
 )
 from fvk_dolfinx.analysis.forces import background_state, defect_forces
 from fvk_dolfinx.io import atomic_write, write_json
-from fvk_dolfinx.newton import NewtonError
 from fvk_dolfinx.plate import FvKPlate
+from fvk_dolfinx.solvers.newton import NewtonError
 
 __all__ = ["ENERGY_RISE_TOL", "RelaxationPath", "relax_defects"]
 
