@@ -269,6 +269,17 @@ KEY_TEXT = {
                    "steps": "mark-and-refine steps after the solve",
                    "fraction": "the fraction of the indicator marked for refinement",
                    "max_dofs": "stop refining above this many unknowns"},
+    "foundation": {"stiffness": "Winkler stiffness k > 0 of `k/2 (w - f)^2` [f/l^3]; with a "
+                                "foundation no pins are needed",
+                   "shape": "the substrate's height f: a number or an expression of `x`, `y`, "
+                            "`pi` and sin, cos, exp, sqrt, ... [l]",
+                   "region": "the adhesion region (a region name); default everywhere"},
+    "membrane_load": {"uniaxial": "a uniaxial far-field stress along `angle` (negative: "
+                                  "compression) [f/l], scaled by the strength",
+                      "biaxial": "`s` (equibiaxial) or `[sxx, syy]` [f/l]",
+                      "shear": "a pure shear stress sigma12 [f/l]",
+                      "stress": "`[sxx, syy, sxy]` [f/l]",
+                      "angle": "the direction of a uniaxial load from the x axis"},
 }
 
 

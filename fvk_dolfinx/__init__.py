@@ -23,6 +23,7 @@ from fvk_dolfinx.defects import (
     WedgeDisclination,
     core_refinement,
 )
+from fvk_dolfinx.foundation import Foundation
 from fvk_dolfinx.geometry import (
     Circle,
     Geometry,
@@ -35,6 +36,7 @@ from fvk_dolfinx.geometry import (
     rectangle,
     refine_geometry,
 )
+from fvk_dolfinx.loads import MembraneLoad
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate, SolveWarning
 from fvk_dolfinx.solvers.newton import NewtonError
@@ -53,10 +55,12 @@ __all__ = [
     "DislocationLoop",
     "EdgeDislocation",
     "FoldLine",
+    "Foundation",
     "FvKPlate",
     "FvKState",
     "Geometry",
     "Material",
+    "MembraneLoad",
     "NewtonError",
     "PlasticDensities",
     "Polyline",

@@ -36,6 +36,8 @@ from dolfinx.fem.petsc import (
 from fvk_dolfinx import compat, energy, supports
 from fvk_dolfinx.checkpoint import Checkpoint
 from fvk_dolfinx.defects import Defect, FoldLine
+from fvk_dolfinx.foundation import Foundation, check_foundation
+from fvk_dolfinx.loads import BoundaryLoad, MembraneLoad, check_load
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.point_sources import PointSource
 from fvk_dolfinx.solvers import la
@@ -165,6 +167,13 @@ class FvKPlate:
         petsc_options: options of the linear solves (Newton, stability), under
             ``options_prefix``; default: MUMPS LDL^T (it also gives the inertia).
         options_prefix: PETSc options prefix, the same on all ranks.
+        foundation: an elastic (Winkler) foundation ``k/2 int (w - f)^2`` under the sheet
+            (:class:`~fvk_dolfinx.foundation.Foundation`), or None. Not scaled by the
+            strength; it holds w's rigid modes, so no pins are needed with it.
+        membrane_load: a uniform far-field membrane stress on the outer boundary
+            (:class:`~fvk_dolfinx.loads.MembraneLoad`), scaled by the strength like the
+            sources: ``Phi = lam Phi_ff``, ``d_n Phi = lam d_n Phi_ff`` there; None: free of
+            traction.
 
     Units are the user's (the paper's: lengths l, forces f; E in f/l, D in f l); signs of the
     sources as in :mod:`fvk_dolfinx.defects` (``Theta > 0`` a saddle, the 2b convention of
@@ -193,6 +202,8 @@ class FvKPlate:
         strength: float = 1.0,
         petsc_options: dict | None = None,
         options_prefix: str = "fvk_",
+        foundation: Foundation | None = None,
+        membrane_load: MembraneLoad | None = None,
     ):
         if isinstance(geometry, dolfinx.mesh.Mesh):
             geometry = supports.MeshGeometry(geometry)
@@ -208,6 +219,8 @@ class FvKPlate:
         self.petsc_options = la.MUMPS_LDLT | dict(petsc_options or {})
         self.edge_kinds = supports.check_edges(geometry, edges or {})
         self.pins = _as_pins(pins)  # kept: a plate of another degree is built alike (adaptivity)
+        self.foundation = check_foundation(foundation)
+        self.membrane_load = check_load(membrane_load)
 
         msh = self.mesh
         element = basix.ufl.element("Lagrange", msh.basix_cell(), self.degree)
@@ -241,7 +254,11 @@ class FvKPlate:
         self._chords = None  # boundary_chords, computed at the first call
         self._checkpoint = Checkpoint(self)
         supports.check_point_terms(self)
+        self.airy_boundary = fem.Function(self.V[1][0], name="airy_boundary")  # Phi's values
         self.bcs, self.n_free_airy = supports.boundary_conditions(self, self.pins)
+        # --- applied membrane load hook (fvk_dolfinx.loads): Phi's outer values follow lam
+        self._load = (BoundaryLoad(self, self.membrane_load)
+                      if self.membrane_load is not None else None)
         self.psi = self._solve_psi()
         self._build_forms()
         self.point_sources = self._build_point_sources()
@@ -394,9 +411,16 @@ class FvKPlate:
                                     h=self.cell_size) + sum(folds)
         stretching = energy.cip_energy(phi, self.membrane_compliance, 1.0 / E, beta,
                                        dx, dS, ds, h=self.cell_size)
+        if self._load is not None:  # --- applied membrane load hook: d_n Phi = lam d_n Phi_ff
+            stretching += self._load.stretching_terms(self, phi)
+        if self.foundation is not None:  # --- foundation hook (fvk_dolfinx.foundation)
+            others.append(self.foundation.energy(self))
 
         def coupling(f):
-            return energy.coupling_energy(f, phi, dx, dS, ds, sign=COUPLING_FACET_SIGN)
+            c = energy.coupling_energy(f, phi, dx, dS, ds, sign=COUPLING_FACET_SIGN)
+            if self._load is not None:  # --- applied membrane load hook: exterior slope
+                c += self._load.coupling_terms(self, f, COUPLING_FACET_SIGN)
+            return c
 
         Pi = bending - stretching + coupling(w)
         for f in ([w0] if w0 is not None else []) + ([lam * self.psi] if self.psi else []):
@@ -417,6 +441,8 @@ class FvKPlate:
             "stretching": fem.form(stretching),
             "pi_fields": fem.form(Pi),
         }
+        if self.foundation is not None:  # --- foundation hook: its energy is reported too
+            self._energy_forms["foundation"] = fem.form(self.foundation.energy(self))
 
     def _build_point_sources(self):
         terms = [t for d in self.defects for t in d.point_terms(self)]
@@ -461,6 +487,8 @@ class FvKPlate:
             x.copy(self.evaluation_point.x.petsc_vec)
         self.evaluation_point.x.scatter_forward()
         self._lam.value = self._lam_value if lam is None else lam
+        if self._load is not None:  # --- applied membrane load hook: Phi = lam Phi_ff outside
+            self._load.set_strength(float(self._lam.value))
 
     def residual(self, x: PETSc.Vec, lam: float, F: PETSc.Vec) -> None:
         """F(x, lam) = dPi/du, with Dirichlet rows ``x - 0`` so that the system stays square."""
@@ -493,8 +521,13 @@ class FvKPlate:
         with out.localForm() as o:
             for source in self.point_sources:
                 source.add_to_local(o.array_w, scale=1.0)
+        lam = float(self._lam.value)
+        if self._load is not None:  # --- applied membrane load hook: d(lam Phi_ff)/dlam
+            self._load.add_strength_derivative(out, self._J, self.bcs, lam)
         out.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         set_bc(out, self.bcs, alpha=0.0)
+        if self._load is not None:
+            self._load.set_strength_rows(out, self.bcs, lam)
 
     def residual_weights(self) -> PETSc.Vec:
         """Weights r of Newton's symmetric scaling (``newton.newton_solve``), cached.
@@ -533,8 +566,11 @@ class FvKPlate:
         values = {k: global_sum(self.comm, fem.assemble_scalar(f))
                   for k, f in self._energy_forms.items()}
         points = sum(s.evaluate(self.evaluation_point) for s in self.point_sources)
-        return {"bending": values["bending"], "stretching": values["stretching"],
-                "pi": values["pi_fields"] + float(self._lam.value) * points}
+        out = {"bending": values["bending"], "stretching": values["stretching"],
+               "pi": values["pi_fields"] + float(self._lam.value) * points}
+        if "foundation" in values:
+            out["foundation"] = values["foundation"]
+        return out
 
     def functionals(self, x: PETSc.Vec, lam: float) -> dict:
         """What a continuation path records: energies and max |w|, |Phi|."""

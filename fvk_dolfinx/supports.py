@@ -288,7 +288,8 @@ def check_point_terms(plate) -> None:
 def boundary_conditions(plate, pins: Sequence) -> tuple[list, int]:
     """The plate's Dirichlet conditions and its number of free Phi dofs (collective).
 
-    Phi = 0 on the whole boundary (``d_n Phi = 0`` is weak, in the forms), w = 0 on clamped
+    Phi = ``plate.airy_boundary`` (0 unless a membrane load is applied) on the whole boundary
+    (``d_n Phi`` is weak, in the forms), w = 0 on clamped
     and simply supported edges and at the pins (mesh nodes). Raises
     ValueError for a pin off the mesh's nodes or constraints that leave a rigid mode of w.
     """
@@ -298,7 +299,8 @@ def boundary_conditions(plate, pins: Sequence) -> tuple[list, int]:
     exterior = dolfinx.mesh.exterior_facet_indices(msh.topology)
     (V0, _), (V1, _) = plate.V
     airy_dofs = fem.locate_dofs_topological((W.sub(1), V1), fdim, exterior)
-    bcs = [fem.dirichletbc(fem.Function(V1), airy_dofs, W.sub(1))]
+    # Phi's values: plate.airy_boundary (zero, or an applied membrane load's, fvk_dolfinx.loads)
+    bcs = [fem.dirichletbc(plate.airy_boundary, airy_dofs, W.sub(1))]
     held = []  # the collapsed w dofs each condition on w fixes (for the rigid-mode check)
 
     supported = edge_facets(plate.geometry, plate.edge_kinds, ("clamped", "simply_supported"))
@@ -312,7 +314,8 @@ def boundary_conditions(plate, pins: Sequence) -> tuple[list, int]:
         bcs.append(fem.dirichletbc(fem.Function(V0), dofs, W.sub(0)))
         held.append(dofs[1])
 
-    _check_rigid_modes(plate, held, pins)
+    if plate.foundation is None:  # a foundation holds the rigid modes (fvk_dolfinx.foundation)
+        _check_rigid_modes(plate, held, pins)
 
     # Free Phi dofs: the Phi block of the Hessian is negative definite on them (docs/theory.md,
     # "Solving and stability").

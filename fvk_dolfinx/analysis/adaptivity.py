@@ -252,7 +252,8 @@ def _enriched(plate):
     return FvKPlate(plate.geometry, plate.material, plate.defects, edges=plate.edge_kinds,
                     pins=plate.pins, degree=plate.degree + 1, strength=plate.lam,
                     petsc_options=plate.petsc_options,
-                    options_prefix=plate.options_prefix + "enriched_")
+                    options_prefix=plate.options_prefix + "enriched_",
+                    foundation=plate.foundation, membrane_load=plate.membrane_load)
 
 
 def _goal_values(plate, state) -> tuple[np.ndarray, float]:

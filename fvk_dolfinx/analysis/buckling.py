@@ -150,12 +150,14 @@ def _check_flat(plate, F0: PETSc.Vec, F1: PETSc.Vec, F2: PETSc.Vec) -> None:
     comm = plate.comm
     w_local, _ = _owned_w_dofs(plate)
     scale = max(_norm_inf(comm, F1.array_r), 1e-300)
-    w_source = _norm_inf(comm, F1.array_r[w_local] - F0.array_r[w_local])
+    w_source = max(_norm_inf(comm, F1.array_r[w_local] - F0.array_r[w_local]),
+                   _norm_inf(comm, F0.array_r[w_local]))  # F0: a curved substrate's pull
     curvature = _norm_inf(comm, F2.array_r - 2.0 * F1.array_r + F0.array_r)
     if w_source > 1e-12 * scale:
         raise FlatStateError(
             "w = 0 does not solve this plate: a source acts on the deflection (bending "
-            f"growth, fold line, reference shape; |F_w(0, 1)| = {w_source:.3e}), so there "
+            "growth, fold line, reference shape, curved substrate; |F_w(0, 1)| = "
+            f"{w_source:.3e}), so there "
             "is no flat state and no linear buckling problem; its paths are imperfect "
             "bifurcations: continue them instead")
     if curvature > 1e-10 * scale:

@@ -350,7 +350,8 @@ def background_state(plate, lam: float | None = None, initial=None,
     bg = FvKPlate(plate.geometry, plate.material, kept, edges=plate.edge_kinds, pins=plate.pins,
                   degree=plate.degree, beta=plate.beta, strength=lam,
                   petsc_options=plate.petsc_options,
-                  options_prefix=plate.options_prefix + "background_")
+                  options_prefix=plate.options_prefix + "background_",
+                  foundation=plate.foundation, membrane_load=plate.membrane_load)
     source = initial.u if isinstance(initial, FvKState) else initial
     errors = []
     for start in ([source] if source is not None else []) + [None]:

@@ -45,6 +45,7 @@ from fvk_dolfinx.cases.schema import (
     TABLES,
     CaseError,
 )
+from fvk_dolfinx.cases.substrate import FOUNDATION_KEYS, LOAD_KINDS, MEMBRANE_LOAD_KEYS
 from fvk_dolfinx.cases.validate import Case, load_case, parse_case
 
 __all__ = [
@@ -52,7 +53,7 @@ __all__ = [
     "TABLES", "BUILDERS", "GEOMETRY_KEYS", "CASE_KEYS", "MATERIAL_KEYS", "DEFECT_KEYS",
     "DEFECT_TYPES", "SUPPORT_KEYS", "EDGE_KINDS", "SOLVER_KEYS", "INITIAL", "OUTPUT_KEYS",
     "CONTINUATION_KEYS", "REFINEMENT_KEYS", "MAX_CELLS", "PAPER_CASES", "PAPER_POINTS",
-    "PAPER_CURVES",
+    "PAPER_CURVES", "FOUNDATION_KEYS", "MEMBRANE_LOAD_KEYS", "LOAD_KINDS",
     # reading, building and running cases
     "Case", "CaseError", "SolveError", "load_case", "parse_case", "estimate_cells",
     "build_geometry", "build_defects", "build_plate", "run_case", "refine_case",

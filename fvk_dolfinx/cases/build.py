@@ -16,6 +16,7 @@ import numpy as np
 from fvk_dolfinx import defects as df
 from fvk_dolfinx import geometry as g  # its builders by attribute (tests replace them)
 from fvk_dolfinx.cases.schema import DEFECT_KEYS, CaseError, Checker, Lines
+from fvk_dolfinx.cases.substrate import build_foundation, build_membrane_load
 from fvk_dolfinx.cases.validate import Case, check_name, on_boundary_message
 from fvk_dolfinx.geometry.curves import Circle, Polyline, Segment
 from fvk_dolfinx.geometry.domain import BOUNDARY_TOL, paper_inputs
@@ -100,6 +101,9 @@ def _check_names_against(case: Case, geo) -> None:
     for i, p in enumerate(case.pins):
         if isinstance(p, str):  # coordinates: checked against the vertices below
             check_name(ck, p, ("supports", "pins", i), "site", names)
+    region = (case.foundation or {}).get("region")
+    if isinstance(region, str) and geo.regions:  # the adhesion region (cases.substrate)
+        check_name(ck, region, ("foundation", "region"), "region", names)
     for key in case.edges:
         if key not in names["edges"]:
             ck.fail(("supports", "edges", key), f"unknown edge {key!r}; the mesh's edges are: "
@@ -172,4 +176,5 @@ def build_plate(case: Case, geometry, options_prefix: str = "fvk_case_"):
     pins = [tuple(p) if isinstance(p, tuple | list) else p for p in case.pins]
     return FvKPlate(geometry, Material(**case.material), build_defects(case), edges=case.edges,
                     pins=pins, degree=s["degree"], beta=s["beta"], strength=s["strength"],
-                    options_prefix=options_prefix)
+                    options_prefix=options_prefix, foundation=build_foundation(case.foundation),
+                    membrane_load=build_membrane_load(case.membrane_load))

@@ -38,6 +38,10 @@ The schema (every table but ``[geometry]``, ``[material]`` and ``[supports]`` is
                       max_dofs (none):
                       adaptive mark-and-refine after the solve
                       (fvk_dolfinx.analysis.adaptivity)
+    [foundation]      stiffness (k > 0), shape (number or expression of x, y; 0), region:
+                      a Winkler foundation k/2 (w - f)^2 (fvk_dolfinx.cases.substrate)
+    [membrane_load]   uniaxial = s (angle) | biaxial = s or [sxx, syy] | shear = tau |
+                      stress = [sxx, syy, sxy]: a far-field stress on the outer boundary
 
 Numbers may be written as expressions of ``pi`` (``angle = "pi/3"``). Every problem found is
 reported at once, each with the key, the TOML line and what is allowed (:class:`CaseError`).
@@ -117,7 +121,7 @@ MAX_CELLS = 2_000_000  # default limit of the estimated cell count ([geometry] m
 CELLS_PER_H2 = 4.0 / math.sqrt(3.0)
 
 TABLES = ("case", "geometry", "material", "defects", "supports", "solver", "output",
-          "continuation", "refinement")
+          "continuation", "refinement", "foundation", "membrane_load")
 CASE_KEYS = ("name", "title", "description", "figure", "claim")
 GEOMETRY_KEYS = {
     "paper_plate": ("builder", "case", "h", "refine", "order", "max_cells"),

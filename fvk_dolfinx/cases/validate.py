@@ -45,6 +45,7 @@ from fvk_dolfinx.cases.schema import (
     Lines,
     type_name,
 )
+from fvk_dolfinx.cases.substrate import check_foundation, check_membrane_load
 from fvk_dolfinx.geometry.domain import boundary_tol, inside
 
 __all__ = ["Case", "check_name", "load_case", "on_boundary_message", "parse_case"]
@@ -83,6 +84,8 @@ class Case:
     source: str = "<dict>"
     names: dict | None = None
     refinement: dict | None = None  # [refinement] settings, or None
+    foundation: dict | None = None  # [foundation] (fvk_dolfinx.cases.substrate), or None
+    membrane_load: dict | None = None  # [membrane_load]: {"sxx", "syy", "sxy"}, or None
 
     @property
     def h(self) -> float | None:
@@ -167,7 +170,10 @@ def parse_case(data: dict, *, source: str = "<dict>", text: str | None = None,
     geometry, names = check_geometry(ck, data.get("geometry", {}), pathlib.Path(base))
     material = _check_material(ck, data.get("material", {}))
     defects = _check_defects(ck, data.get("defects", []), names)
-    pins, edges = _check_supports(ck, data.get("supports", {}), names)
+    foundation = check_foundation(ck, data.get("foundation"), names, check_name)
+    membrane_load = check_membrane_load(ck, data.get("membrane_load"))
+    pins, edges = _check_supports(ck, data.get("supports", {}), names,
+                                  held=foundation is not None)
     solver = _check_solver(ck, data.get("solver", {}), names)
     output = _check_output(ck, data.get("output", {}))
     continuation = _check_continuation(ck, data.get("continuation"), solver)
@@ -178,7 +184,7 @@ def parse_case(data: dict, *, source: str = "<dict>", text: str | None = None,
                 figure=strings["figure"], claim=strings["claim"], geometry=geometry,
                 material=material, defects=defects, pins=pins, edges=edges, solver=solver,
                 output=output, continuation=continuation, source=source, names=names,
-                refinement=refinement)
+                refinement=refinement, foundation=foundation, membrane_load=membrane_load)
 
 
 def _check_material(ck: Checker, data: Any) -> dict:
@@ -287,7 +293,9 @@ def on_boundary_message(kind: str, i: int, site: Any, xy: Sequence[float], d: fl
             "the plate (pins on the boundary are fine)")
 
 
-def _check_supports(ck: Checker, data: Any, names: dict | None) -> tuple[list, dict]:
+def _check_supports(ck: Checker, data: Any, names: dict | None,
+                    held: bool = False) -> tuple[list, dict]:
+    """[supports]; ``held``: a foundation holds w's rigid modes (no pins needed)."""
     path = ("supports",)
     data = ck.table(data, path, SUPPORT_KEYS)
     pins_raw = data.get("pins", [])
@@ -315,7 +323,7 @@ def _check_supports(ck: Checker, data: Any, names: dict | None) -> tuple[list, d
                 ck.fail(p, f"{kind!r} is not allowed; allowed: {', '.join(EDGE_KINDS)}")
                 continue
             edges[key] = kind
-    if isinstance(pins_raw, list) and names is not None and all(
+    if not held and isinstance(pins_raw, list) and names is not None and all(
             k == "free" for k in edges.values()) and len(pins) == len(pins_raw):
         xy = [names["points"][p] if isinstance(p, str) else p for p in pins]
         spans = len(xy) >= 3 and np.linalg.matrix_rank(
