@@ -127,3 +127,18 @@ def test_short_output_option_is_used(tmp_path):
     result = run_script(DEMOS / "demo_dislocation_line.py", "--h", "0.3", "-o", str(out))
     assert result.returncode == 0, result.stderr[-2000:]
     assert json.loads((out / "summary.json").read_text())["b"] > 0
+
+
+def test_demo_substrate_wrinkling(mpi_tmp_path):
+    """A compressed sheet on a bumpy Winkler substrate (coarse, h = 0.3): the flat substrate's
+    threshold is 2 sqrt(k D) (3 % at this mesh; measured 1.3 %), and on the bump the sheet
+    stays stable below it while its wrinkles away from the bump grow with the compression."""
+    out = mpi_tmp_path / "substrate"
+    s = run_demo("demo_substrate_wrinkling", out, "--h", "0.3")
+    assert s["N_c"] == pytest.approx(s["N_c_closed_form"], rel=0.03)
+    steps = s["steps"]
+    assert all(step["stability"] == 0 for step in steps)
+    far = [step["max_abs_w_far"] for step in steps[1:]]
+    assert all(b > a for a, b in zip(far, far[1:]))
+    assert far[-1] > 5 * far[0]
+    assert (out / "profiles.png").exists()

@@ -27,6 +27,7 @@ import ufl
 
 from fvk_dolfinx import cases
 from fvk_dolfinx.analysis.buckling import FlatStateError, critical_strength, flat_state
+from fvk_dolfinx.continuation import Continuation, Settings
 from fvk_dolfinx.foundation import Foundation, parse_expression
 from fvk_dolfinx.geometry import Polyline, rectangle
 from fvk_dolfinx.loads import MembraneLoad
@@ -145,6 +146,25 @@ def test_wrinkling_seen_by_the_inertia(wrinkling):
     plate, result = wrinkling
     assert flat_state(plate, 0.98 * result.lam).stability == 0
     assert flat_state(plate, 1.02 * result.lam).stability == 1
+
+
+def test_wrinkling_located_by_continuation(wrinkling, mpi_tmp_path):
+    """Pseudo-arclength continuation of the flat compressed strip (the load's Dirichlet values
+    grow along the path, the foundation is in the Hessian) locates the bifurcation at the
+    eigenproblem's N_c (measured: rel. difference 1.2e-10)."""
+    plate, result = wrinkling
+    u0 = plate.create_state()
+    u0.set(0.0)
+    ds = result.lam / 3.3
+    cont = Continuation(plate, mpi_tmp_path, "wrinkling",
+                        Settings(ds=ds, ds_max=ds, event_tol=1e-9), verbosity=0)
+    # to 1.08 N_c, below the next critical strength (m = 5, 1.10 N_c)
+    path = cont.run(u0, 0.0, lam_target=1.08 * result.lam, max_special=1)
+    u0.destroy()
+    (bif,) = path.bifurcations
+    counts = {p.lam < bif.lam: p.stability for p in path.points if p.kind != "bifurcation"}
+    assert counts == {True: 0, False: 1}
+    assert bif.lam == pytest.approx(result.lam, rel=1e-5)
 
 
 def test_curved_substrate_has_no_flat_state(strip):

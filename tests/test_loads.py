@@ -41,8 +41,8 @@ def _stress_range(state) -> tuple[np.ndarray, np.ndarray]:
     """Global min and max of each DG stress component (sigma_11, sigma_12, sigma_21, sigma_22)."""
     s = state.stresses().x.array.reshape(-1, 4)
     comm = state.plate.comm
-    lo = comm.allreduce(s.min(axis=0) if len(s) else np.full(4, np.inf), op=MPI.MIN)
-    hi = comm.allreduce(s.max(axis=0) if len(s) else np.full(4, -np.inf), op=MPI.MAX)
+    lo = np.min(comm.allgather(s.min(axis=0) if len(s) else np.full(4, np.inf)), axis=0)
+    hi = np.max(comm.allgather(s.max(axis=0) if len(s) else np.full(4, -np.inf)), axis=0)
     return lo, hi
 
 
