@@ -63,7 +63,8 @@ def test_good_case_parses(mpi_tmp_path):
 
 def test_shipped_cases_validate():
     files = sorted(CASES.glob("*.toml"))
-    assert len(files) == 27  # edge1-4, edge1_adaptive, disclgrowth1 a-f, disclgrowth2 a-p
+    assert len(files) == 28  # edge1-4, edge1_adaptive, disclgrowth1 a-f, disclgrowth2 a-p,
+    # wrinkling_strip
     for f in files:
         case = cases.load_case(f)
         assert case.name == f.stem

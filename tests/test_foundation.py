@@ -18,6 +18,7 @@ integral), which also holds w's rigid modes (no pins). Refusals of non-physical 
 """
 
 import math
+import pathlib
 
 from mpi4py import MPI
 
@@ -76,6 +77,22 @@ def test_sinusoidal_substrate_from_a_case_file(comm):
     w = evaluate(state.deflection, points)
     assert np.max(np.abs(w - amplitude * np.sin(x))) < 2e-3 * amplitude
     assert state.energies()["stretching"] < 1e-12 * state.energies()["bending"]  # [w, w] = 0
+    assert state.stability == 0
+
+
+def test_shipped_case_compressed_on_a_curved_substrate(comm):
+    """cases/wrinkling_strip.toml: f = A sin(q x), q = 1/2, compressed at N = 3.6 (0.9 N_c):
+    the flat state is gone, the sheet follows the substrate amplified,
+    w = A k/(k + D q^4 - N q^2) sin(q x) (the compression enters through the load's Phi
+    boundary values). Measured max error 1.4e-5 of the amplitude (P2, h = 1/8)."""
+    case = cases.load_case(pathlib.Path(__file__).parents[1] / "cases" / "wrinkling_strip.toml")
+    plate = cases.build_plate(case, cases.build_geometry(case, comm))
+    state = plate.solve()
+    A, q, N = 0.01, 0.5, case.solver["strength"]
+    amplitude = A * K / (K + D * q**4 - N * q**2)
+    x, points = _centreline()
+    w = evaluate(state.deflection, points)
+    assert np.max(np.abs(w - amplitude * np.sin(q * x))) < 1e-4 * amplitude
     assert state.stability == 0
 
 
