@@ -130,6 +130,13 @@ for fraction in fractions:
         f"foundation: {2 * math.pi / q:.4g}), unstable directions {state.stability}")
 
 # %% [markdown]
+# What it shows (h = 0.15, serial): the flat substrate's threshold is N_c = 4.012 (the
+# closed form 4). On the bump the sheet stays stable; away from it the wrinkles grow from
+# 9e-4 at 0.5 N_c to 1.0e-2 at 0.95 N_c, and their wavelength falls from 3.58 to 3.36 towards
+# the threshold's pi (the beam on a foundation, whose wave the 2D bump only approximates:
+# 3.63 and 3.18). Above N_c a load-controlled strip has no bounded wrinkled state on a linear
+# foundation (the cylindrical mode does not stretch the sheet): the path ends at the threshold.
+#
 # ## Output
 # The centre-line profiles, the warped sheet at the largest compression, the fields and a
 # summary.
