@@ -25,6 +25,7 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 import ufl
+from dolfinx import fem
 
 from fvk_dolfinx import cases
 from fvk_dolfinx.analysis.buckling import FlatStateError, critical_strength, flat_state
@@ -94,6 +95,25 @@ def test_shipped_case_compressed_on_a_curved_substrate(comm):
     w = evaluate(state.deflection, points)
     assert np.max(np.abs(w - amplitude * np.sin(q * x))) < 1e-4 * amplitude
     assert state.stability == 0
+
+
+def test_substrate_as_a_function(comm, strip):
+    """f a dolfinx Function (P2 interpolation of A sin x): the same closed form
+    w = A k/(k + D q^4) sin(q x) (measured max error 1.3e-4 of the amplitude); a Function on
+    another mesh is refused."""
+    A, q, k = 0.01, 1.0, 4.0
+    V = fem.functionspace(strip.mesh, ("Lagrange", 2))
+    f = fem.Function(V)
+    f.interpolate(lambda x: A * np.sin(q * x[0]))
+    state = FvKPlate(strip, MATERIAL, edges=ENDS, foundation=Foundation(k, f)).solve()
+    x, points = _centreline()
+    amplitude = A * k / (k + D * q**4)
+    w = evaluate(state.deflection, points)
+    assert np.max(np.abs(w - amplitude * np.sin(q * x))) < 1e-3 * amplitude
+    other = rectangle(comm, size=(L, B), h=0.5)
+    g = fem.Function(fem.functionspace(other.mesh, ("Lagrange", 1)))
+    with pytest.raises(ValueError, match="another mesh"):
+        FvKPlate(strip, MATERIAL, edges=ENDS, foundation=Foundation(k, g))
 
 
 def test_stiff_foundation_pins_the_sheet_to_the_substrate(comm, strip):

@@ -109,6 +109,27 @@ def test_simply_supported_square_uniaxial_buckling(comm):
     assert _half_waves(result.modes[1], (0.0, 0.5), (1.0, 0.5)) == 2
 
 
+def test_biaxial_and_shear_buckling_of_a_square(comm):
+    """Simply supported square, P3, h = 1/8. Equibiaxial compression: N_cr = 2 pi^2 D/b^2
+    (mode (1, 1); next (1, 2) at 5 pi^2 D/b^2), measured rel. errors 1.2e-4 and 3.4e-4. Pure
+    shear: k_s = 9.34 (Timoshenko & Gere, sec. 9.7, an energy-method value; measured 9.334 at
+    h = 1/8, 9.327 at h = 1/12), the same for +tau and -tau (the mirror x -> -x)."""
+    geo = rectangle(comm, size=(1.0, 1.0), h=0.125)
+    biaxial = FvKPlate(geo, Material(E=E, D=D), edges=SS, degree=3,
+                       membrane_load=MembraneLoad.biaxial(-1.0))
+    result = critical_strength(biaxial, nev=2)
+    assert result.strengths[0] == pytest.approx(2 * math.pi**2 * D, rel=5e-4)
+    assert result.strengths[1] == pytest.approx(5 * math.pi**2 * D, rel=1e-3)
+    shear = FvKPlate(geo, Material(E=E, D=D), edges=SS, degree=3,
+                     membrane_load=MembraneLoad.shear(1.0))
+    positive = critical_strength(shear).lam
+    negative = critical_strength(shear, sign=-1).lam
+    assert positive / math.pi**2 == pytest.approx(9.34, rel=5e-3)
+    # the same to discretisation error (the unstructured mesh is not mirror symmetric):
+    # measured 1.9e-5
+    assert negative == pytest.approx(-positive, rel=1e-4)
+
+
 def test_rectangle_buckles_in_two_half_waves(comm):
     """a = 1.5 b: m = 2 wins (k = (2/1.5 + 1.5/2)^2 = 4.340 against 4.694 for m = 1); the flat
     state is stable below N_cr and has one unstable direction above it (inertia)."""
