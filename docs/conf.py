@@ -242,7 +242,13 @@ KEY_TEXT = {
                  "path": "a gmsh `.msh` file, relative to the case file; physical-group names "
                          "become the names",
                  "max_cells": "refuse a mesh whose estimated cell count is larger (before "
-                              "meshing)"},
+                              "meshing)",
+                 "holes": "`{ NAME = { circle = [x, y, r] } | { polygon = [...] } }` (or a "
+                          "list: names `hole`, `hole_1`, ...), meshed as holes with "
+                          "traction-free edges named NAME; for `msh`, `[NAME, ...]` of physical "
+                          "surfaces that are holes (docs/derivations/holes.md)",
+                 "inner_radius": "the annulus's hole (edge `inner`)",
+                 "outer_radius": "the annulus's outer radius (edge `outer`)"},
     "material": {"E": "2D Young's modulus [f/l]", "D": "bending modulus [f l]",
                  "nu": "Poisson ratio"},
     "supports": {"pins": "points (names or `[x, y]`) where w = 0; a plate free on every edge "

@@ -116,9 +116,11 @@ def _field(value, plate):
     return value
 
 
-def _airy_source_energy(plate, source, region):
-    """``-lam int source Phi`` over a region: a source of the compatibility equation."""
-    return -plate.strength * _field(source, plate) * plate.airy * plate.dx(region)
+def _airy_source_energy(plate, source, region, holes=False):
+    """``-lam int source Phi`` over a region: a source of the compatibility equation (over the
+    sheet, and its holes too with ``holes``: fvk_dolfinx.holes)."""
+    dx = plate.dx(region, holes=True) if holes else plate.dx(region)
+    return -plate.strength * _field(source, plate) * plate.airy * dx
 
 
 # --- finite cores ---------------------------------------------------------------------------
@@ -500,6 +502,10 @@ class StretchingGrowth(_AirySource):
         laplacian: ``Lap Q`` [1/l^2]: > 0 drives a negative Gaussian curvature (about
             ``K = -Lap Q`` for an inextensible sheet).
         region: A region name of the geometry, or None for the whole plate.
+        in_holes: On a plate with holes and ``region=None``: integrate over the holes too
+            (default: Q continues smoothly into them, the single-valued growth), or over the
+            sheet only (False: a Frank angle ``-int_hole Lap Q`` and the matching Burgers
+            vector around each hole; docs/derivations/holes.md).
 
     Example::
 
@@ -509,6 +515,10 @@ class StretchingGrowth(_AirySource):
     FIELD = "laplacian"
     laplacian: Any
     region: str | None = None
+    in_holes: bool = True
+
+    def energy(self, plate):
+        return _airy_source_energy(plate, self.laplacian, self.region, holes=self.in_holes)
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ from dolfinx.fem.petsc import (
     set_bc,
 )
 
-from fvk_dolfinx import compat, energy, supports
+from fvk_dolfinx import compat, energy, holes, supports
 from fvk_dolfinx.checkpoint import Checkpoint
 from fvk_dolfinx.defects import Defect, FoldLine
 from fvk_dolfinx.material import Material
@@ -165,6 +165,9 @@ class FvKPlate:
         petsc_options: options of the linear solves (Newton, stability), under
             ``options_prefix``; default: MUMPS LDL^T (it also gives the inertia).
         options_prefix: PETSc options prefix, the same on all ranks.
+        void_eps: a geometry with meshed holes (:mod:`fvk_dolfinx.holes`): None (default)
+            makes Phi exactly affine in each hole; a number eps in (0, 1) makes the holes a
+            soft material of modulus ``eps E`` instead (a cross-check; its rows carry 1/eps).
 
     Units are the user's (the paper's: lengths l, forces f; E in f/l, D in f l); signs of the
     sources as in :mod:`fvk_dolfinx.defects` (``Theta > 0`` a saddle, the 2b convention of
@@ -193,6 +196,7 @@ class FvKPlate:
         strength: float = 1.0,
         petsc_options: dict | None = None,
         options_prefix: str = "fvk_",
+        void_eps: float | None = None,
     ):
         if isinstance(geometry, dolfinx.mesh.Mesh):
             geometry = supports.MeshGeometry(geometry)
@@ -240,6 +244,7 @@ class FvKPlate:
         self._weights = None  # residual weights of Newton's stopping test (residual_weights)
         self._chords = None  # boundary_chords, computed at the first call
         self._checkpoint = Checkpoint(self)
+        self.holes = holes.hole_model(self, void_eps)  # --- holes hook (None without holes)
         supports.check_point_terms(self)
         self.bcs, self.n_free_airy = supports.boundary_conditions(self, self.pins)
         self.psi = self._solve_psi()
@@ -291,9 +296,12 @@ class FvKPlate:
             raise ValueError(f"a defect site must be a point name or (x, y), not {site!r}")
         return np.array([xy[0], xy[1], 0.0])
 
-    def dx(self, region: str | None = None):
-        """Cell measure for sources, over a named region or everywhere."""
+    def dx(self, region: str | None = None, *, holes: bool = False):
+        """Cell measure for sources, over a named region or the whole sheet (and its holes
+        too with ``holes=True``: the measure of stretching growth, fvk_dolfinx.holes)."""
         if region is None:
+            if self.holes is not None and not holes:  # --- holes hook: the sheet only
+                return self.holes.sheet_dx(self._dx_src)
             return self._dx_src
         if region not in self.geometry.regions:
             raise ValueError(f"unknown region {region!r}; the geometry's regions are: "
@@ -398,6 +406,12 @@ class FvKPlate:
         def coupling(f):
             return energy.coupling_energy(f, phi, dx, dS, ds, sign=COUPLING_FACET_SIGN)
 
+        if self.holes is not None:  # --- holes hook: w terms on the sheet, Phi affine in holes
+            bending, stretching, coupling = self.holes.energies(
+                self, w - w0 if w0 is not None else w, phi, ds_clamped, beta,
+                COUPLING_FACET_SIGN)
+            bending += sum(folds)
+
         Pi = bending - stretching + coupling(w)
         for f in ([w0] if w0 is not None else []) + ([lam * self.psi] if self.psi else []):
             Pi -= coupling(f)
@@ -444,7 +458,8 @@ class FvKPlate:
         return self.u.x.petsc_vec.duplicate()
 
     def create_jacobian(self) -> PETSc.Mat:
-        A = create_matrix(self._J)
+        A = None if self.holes is None else self.holes.create_jacobian(self._J, self.bcs)
+        A = create_matrix(self._J) if A is None else A  # (holes hook: T^T J T's pattern)
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         return A
 
@@ -454,9 +469,12 @@ class FvKPlate:
     def set_state(self, x: PETSc.Vec | None, lam: float | None) -> None:
         """Load (x, lam) into the forms' evaluation point; None: the plate's current state.
 
-        Never changes ``plate.u`` or ``plate.lam``.
+        Never changes ``plate.u`` or ``plate.lam`` (on a plate with holes it sets the inert
+        follower entries of x from their masters, fvk_dolfinx.holes.AffineConstraint).
         """
         x = self.u.x.petsc_vec if x is None else x
+        if self.holes is not None:  # --- holes hook: Phi affine in the holes (inert entries)
+            self.holes.project(x)
         if x.handle != self.evaluation_point.x.petsc_vec.handle:
             x.copy(self.evaluation_point.x.petsc_vec)
         self.evaluation_point.x.scatter_forward()
@@ -475,11 +493,15 @@ class FvKPlate:
                       alpha=-1.0)
         F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         set_bc(F, self.bcs, self.evaluation_point.x.petsc_vec, -1.0)
+        if self.holes is not None:  # --- holes hook: T^T F
+            self.holes.reduce(F)
 
     def jacobian(self, x: PETSc.Vec, lam: float, J: PETSc.Mat) -> None:
         """The symmetric, indefinite Hessian of Pi, identity rows/columns on Dirichlet dofs."""
         self.set_state(x, lam)
         J.zeroEntries()
+        if self.holes is not None and self.holes.assemble_jacobian(self._J, self.bcs, J):
+            return  # --- holes hook: T^T J T + I on the followers
         assemble_matrix(J, self._J, bcs=self.bcs)
         J.assemble()
 
@@ -495,6 +517,8 @@ class FvKPlate:
                 source.add_to_local(o.array_w, scale=1.0)
         out.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         set_bc(out, self.bcs, alpha=0.0)
+        if self.holes is not None:  # --- holes hook: T^T
+            self.holes.reduce(out)
 
     def residual_weights(self) -> PETSc.Vec:
         """Weights r of Newton's symmetric scaling (``newton.newton_solve``), cached.
@@ -522,6 +546,8 @@ class FvKPlate:
                 dofs, n_owned = bc.dof_indices()
                 rows = dofs[:n_owned]
                 ra[rows] = 1.0 / (ra[rows] * h2)
+            if self.holes is not None:  # --- holes hook: the soft holes' Phi rows
+                self.holes.scale_weights(self, ra, h2)
             r.array_w[:] = ra
             self._weights = r
         return self._weights
@@ -665,6 +691,8 @@ class FvKPlate:
             raise
         finally:
             self.u.x.scatter_forward()  # newton_solve wrote the owned values only
+        if self.holes is not None:  # --- holes hook: the followers exactly from their masters
+            self.holes.project(self.u.x.petsc_vec)
         state = FvKState(self, self.u.copy(), self.lam, iterations, residual)
         if start_w is not None:
             state.returned_to_start = self._back_at(start_w, amplitude)

@@ -86,8 +86,11 @@ def _cells(topology: np.ndarray) -> np.ndarray:
     return topology.reshape(-1, n + 1)[:, 1:].astype(np.int64)
 
 
-def gather_field(f: fem.Function, root: int = 0) -> dict | None:
+def gather_field(f: fem.Function, root: int = 0, keep: np.ndarray | None = None) -> dict | None:
     """The owned cells of a scalar Lagrange / DG Function as VTK arrays on ``root`` (collective).
+
+    ``keep``: a mask of the owned cells to draw (None: all; a plate's holes are left out by
+    :func:`sheet_cells`).
 
     Returns, on ``root``: ``{"points" (N, 3), "cells" (M, n), "cell_type", "values", "where"}``
     with ``where`` "point" (values per point) or "cell" (DG0, values per cell); None elsewhere.
@@ -105,6 +108,9 @@ def gather_field(f: fem.Function, root: int = 0) -> dict | None:
         values = f.x.array[: len(x)].real.copy()
         where = "point"
     cells = _cells(np.asarray(topology))
+    if keep is not None:  # --- holes hook: the sheet's cells only
+        cells = cells[keep[: len(cells)]]
+        values = values[keep[: len(values)]] if where == "cell" else values
     cell_type = int(types[0]) if len(types) else -1
     parts = msh.comm.gather((np.asarray(x, dtype=np.float64), cells, cell_type, values), root=root)
     if msh.comm.rank != root:
@@ -144,7 +150,14 @@ def _grid(data: dict, name: str):
 def surface_data(state, root: int = 0) -> dict | None:
     """The deflection of a state gathered on ``root`` (see :func:`gather_field`), for
     :func:`contact_sheet`; collective. Plain numpy arrays: keep many, the states can go."""
-    return gather_field(state.deflection, root)
+    return gather_field(state.deflection, root, keep=sheet_cells(state.plate))
+
+
+def sheet_cells(plate) -> np.ndarray | None:
+    """Mask of the owned cells a picture draws: the sheet's (None: all, a plate without
+    holes; :meth:`fvk_dolfinx.holes.HoleModel.sheet_cells`)."""
+    model = getattr(plate, "holes", None)
+    return None if model is None else model.sheet_cells()
 
 
 # --- drawing ----------------------------------------------------------------------------------
@@ -265,7 +278,8 @@ def plot_deflection(state, path: str | os.PathLike, *, title: str = "", warp: fl
 
 def _stress_data(state) -> dict[str, dict | None]:
     fields = derived_fields(state)
-    return {name: gather_field(fields[name]) for name in STRESS_LABELS}
+    keep = sheet_cells(state.plate)
+    return {name: gather_field(fields[name], keep=keep) for name in STRESS_LABELS}
 
 
 def plot_stresses(state, path: str | os.PathLike, *, title: str = "") -> pathlib.Path:

@@ -289,7 +289,8 @@ def boundary_conditions(plate, pins: Sequence) -> tuple[list, int]:
     """The plate's Dirichlet conditions and its number of free Phi dofs (collective).
 
     Phi = 0 on the whole boundary (``d_n Phi = 0`` is weak, in the forms), w = 0 on clamped
-    and simply supported edges and at the pins (mesh nodes). Raises
+    and simply supported edges and at the pins (mesh nodes); with holes
+    (:mod:`fvk_dolfinx.holes`) also w = 0 off the sheet, and Phi's followers are not free. Raises
     ValueError for a pin off the mesh's nodes or constraints that leave a rigid mode of w.
     """
     msh, W = plate.mesh, plate.W
@@ -313,11 +314,15 @@ def boundary_conditions(plate, pins: Sequence) -> tuple[list, int]:
         held.append(dofs[1])
 
     _check_rigid_modes(plate, held, pins)
+    if plate.holes is not None:  # --- holes hook: w = 0 off the sheet (no rigid-mode hold)
+        bcs.append(plate.holes.deflection_bc(plate))
 
     # Free Phi dofs: the Phi block of the Hessian is negative definite on them (docs/theory.md,
     # "Solving and stability").
     imap = V1.dofmap.index_map
     n_fixed = int(global_sum(plate.comm, np.count_nonzero(airy_dofs[1] < imap.size_local)))
+    if plate.holes is not None:  # --- holes hook: follower Phi dofs are not free
+        n_fixed += plate.holes.n_constrained
     return bcs, imap.size_global - n_fixed
 
 

@@ -146,10 +146,13 @@ _CURVES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def distance_to_boundary(plate, point) -> float:
-    """Distance from a point to the plate's boundary (the mesh's boundary facets; collective
-    at the first call for a mesh, which gathers them)."""
+    """Distance from a point to the plate's boundary (the mesh's boundary facets, and the
+    edges of its holes; collective at the first call for a mesh, which gathers them)."""
     if plate.mesh not in _SEGMENTS:
         _SEGMENTS[plate.mesh] = boundary_segments(plate.mesh)[0]
+        if getattr(plate, "holes", None) is not None:  # --- holes hook: hole edges bound too
+            _SEGMENTS[plate.mesh] = np.concatenate([_SEGMENTS[plate.mesh],
+                                                    plate.holes.edge_segments(plate)])
     p = np.asarray(point, dtype=float).ravel()[:2]
     return float(np.min(point_segment_distances(p, _SEGMENTS[plate.mesh])))
 
@@ -186,9 +189,15 @@ def _fold_polylines(plate) -> list[tuple[str, np.ndarray]]:
 
 
 def point_defects(plate) -> list[tuple[int, object, np.ndarray]]:
-    """(index in plate.defects, defect, site (x, y)) of every point defect of the plate."""
-    return [(i, d, plate.site(d.site)[:2]) for i, d in enumerate(plate.defects)
-            if isinstance(d, POINT_DEFECTS)]
+    """(index in plate.defects, defect, site (x, y)) of every point defect of the plate; a
+    source in a hole is the hole's Frank angle or Burgers vector, not a movable defect
+    (collective on a plate with holes)."""
+    out = [(i, d, plate.site(d.site)[:2]) for i, d in enumerate(plate.defects)
+           if isinstance(d, POINT_DEFECTS)]
+    if getattr(plate, "holes", None) is not None and out:  # --- holes hook: skip the holes'
+        inside = plate.holes.in_hole(plate, np.array([s for _, _, s in out]))
+        out = [e for e, hole in zip(out, inside, strict=True) if not hole]
+    return out
 
 
 def _where(site) -> tuple[float, ...]:

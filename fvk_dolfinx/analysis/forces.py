@@ -343,14 +343,16 @@ def background_state(plate, lam: float | None = None, initial=None,
     Raises:
         ValueError: Newton fails from both starts.
     """
-    kept = [d for d in plate.defects if not isinstance(d, POINT_DEFECTS)]
+    movable = {i for i, _, _ in point_defects(plate)}  # (holes hook: those in holes are kept)
+    kept = [d for i, d in enumerate(plate.defects) if i not in movable]
     if not any(isinstance(d, FIXED_SOURCES) for d in kept):
         return None
     lam = plate.lam if lam is None else float(lam)
     bg = FvKPlate(plate.geometry, plate.material, kept, edges=plate.edge_kinds, pins=plate.pins,
                   degree=plate.degree, beta=plate.beta, strength=lam,
                   petsc_options=plate.petsc_options,
-                  options_prefix=plate.options_prefix + "background_")
+                  options_prefix=plate.options_prefix + "background_",
+                  void_eps=plate.holes.eps if plate.holes is not None else None)
     source = initial.u if isinstance(initial, FvKState) else initial
     errors = []
     for start in ([source] if source is not None else []) + [None]:

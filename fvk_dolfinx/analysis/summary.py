@@ -44,7 +44,7 @@ def _point_numbers(state, probe_radius: float) -> dict[str, dict]:
         out["points"] = {n: float(v) for n, v in zip(pts, values)}
     K = energy.gaussian_curvature(ufl.split(state.u)[0])
     x = ufl.SpatialCoordinate(plate.mesh)
-    dx = ufl.Measure("dx", plate.mesh, metadata={"quadrature_degree": 4})
+    dx = plate.dx().reconstruct(metadata={"quadrature_degree": 4})  # the sheet (holes hook)
     for n, p in pts.items():
         inside = ufl.conditional(ufl.lt((x[0] - p[0]) ** 2 + (x[1] - p[1]) ** 2,
                                         probe_radius**2), 1.0, 0.0)
@@ -79,7 +79,7 @@ def _stress_numbers(state) -> dict[str, dict]:
     """Per stress component: the largest nodal magnitude and the RMS over the plate."""
     plate = state.plate
     fields = derived_fields(state)
-    dx = ufl.Measure("dx", plate.mesh, metadata={"quadrature_degree": 4})
+    dx = plate.dx().reconstruct(metadata={"quadrature_degree": 4})  # the sheet (holes hook)
     area = _integrate(plate, fem.Constant(plate.mesh, 1.0), dx)
     out: dict[str, dict] = {"max_abs_sigma": {}, "rms_sigma": {}}
     for name in STRESSES:

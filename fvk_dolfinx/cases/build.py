@@ -32,7 +32,7 @@ def build_geometry(case: Case, comm: MPI.Comm = MPI.COMM_WORLD):
     spec = case.geometry
     builder = spec["builder"]
     if builder == "msh":
-        geo = g.from_gmsh(comm, spec["path"])
+        geo = g.from_gmsh(comm, spec["path"], holes=spec.get("holes", ()))
         _check_names_against(case, geo)
         return geo
     # cored defects at named sites: the mesh resolves their cores by default (issue 16)
@@ -46,6 +46,10 @@ def build_geometry(case: Case, comm: MPI.Comm = MPI.COMM_WORLD):
     regions = {k: _region_spec(*v) for k, v in spec["regions"].items()}
     points = {**spec["points"], **_pin_points(case, spec["points"])}
     common.update(points=points, curves=curves, regions=regions)
+    if builder == "annulus":  # --- holes hook (fvk_dolfinx.geometry.annulus)
+        return g.annulus(comm, spec["inner_radius"], spec["outer_radius"],
+                         centre=spec["centre"], **common)
+    common["holes"] = {k: _region_spec(*v) for k, v in spec["holes"].items()} or None
     if builder == "rectangle":
         return g.rectangle(comm, corner=spec["corner"], size=spec["size"], **common)
     if builder == "disc":

@@ -37,8 +37,11 @@ from fvk_dolfinx.geometry.domain import (
     paper_inputs,
     rectangle_domain,
 )
+from fvk_dolfinx.geometry.holes import DEFAULT_HOLE_NAME
 
-__all__ = ["check_cells", "check_geometry", "domain_text", "estimate_cells"]
+__all__ = ["ANNULUS_EDGES", "check_cells", "check_geometry", "domain_text", "estimate_cells"]
+
+ANNULUS_EDGES = ("outer", "inner")  # fvk_dolfinx.geometry.annulus's edges
 
 
 def domain_text(domain: Domain | None) -> str:
@@ -92,6 +95,11 @@ def _check_mesh_file(ck: Checker, data: dict, path: tuple, base: pathlib.Path) -
         if not full.is_file():
             ck.fail(path + ("path",), f"mesh file {str(full)!r} does not exist")
         out["path"] = str(full)
+    holes = data.get("holes", [])  # --- holes hook: physical surfaces that are holes
+    if not isinstance(holes, list) or not all(isinstance(v, str) and v for v in holes):
+        ck.fail(path + ("holes",), f"must be a list of physical surface names, got {holes!r}")
+    else:
+        out["holes"] = list(holes)
     return out
 
 
@@ -107,20 +115,22 @@ def _paper_names(ck: Checker, data: dict, path: tuple, out: dict) -> dict:
 
 def _shape_names(ck: Checker, data: dict, path: tuple, builder: str, out: dict) -> dict:
     """The domain of a rectangle, disc or polygon, and its named points, curves, regions."""
-    domain = {"rectangle": _rectangle, "disc": _disc, "polygon": _polygon}[builder](
-        ck, data, path, out)
+    domain = {"rectangle": _rectangle, "disc": _disc, "polygon": _polygon,
+              "annulus": _annulus}[builder](ck, data, path, out)
     out["points"] = _check_named_points(ck, data.get("points", {}), path + ("points",))
     out["curves"], curve_kinds = _check_curves(ck, data.get("curves", {}), path + ("curves",))
     out["regions"] = _check_regions(ck, data.get("regions", {}), path + ("regions",))
+    out["holes"] = _check_holes(ck, data.get("holes", {}), path + ("holes",))  # holes hook
     names = {"points": dict(out["points"]), "curves": curve_kinds,
              "regions": {BULK} | set(out["regions"]), "domain": domain}
     edges = _edge_names(builder, out)
-    everything = list(out["points"]) + list(out["curves"]) + list(out["regions"])
+    everything = (list(out["points"]) + list(out["curves"]) + list(out["regions"])
+                  + list(out["holes"]))
     for n in set(everything):
         if everything.count(n) > 1 or n in edges or n == BULK:
-            ck.fail(path, f"name {n!r} is used twice (points, curves, regions and edges share "
-                    "one namespace)")
-    return names | {"edges": edges}
+            ck.fail(path, f"name {n!r} is used twice (points, curves, regions, holes and edges "
+                    "share one namespace)")
+    return names | {"edges": edges + tuple(out["holes"])}  # a hole's edge: its name
 
 
 def _edge_names(builder: str, out: dict) -> tuple[str, ...]:
@@ -128,6 +138,8 @@ def _edge_names(builder: str, out: dict) -> tuple[str, ...]:
         return RECTANGLE_EDGES
     if builder == "disc":
         return (DISC_EDGE,)
+    if builder == "annulus":
+        return ANNULUS_EDGES
     return tuple(f"edge{i}" for i in range(len(_polygon_corners(out["vertices"]))))
 
 
@@ -146,6 +158,32 @@ def _disc(ck: Checker, data: dict, path: tuple, out: dict) -> Domain | None:
     radius = ck.number(data, path, "radius", 1.0, low=0.0, low_open=True, rule="the disc radius")
     out["centre"], out["radius"] = centre, radius
     return DiscDomain(centre, radius) if centre and radius else None
+
+
+def _annulus(ck: Checker, data: dict, path: tuple, out: dict) -> Domain | None:
+    """The annulus's outer disc (its hole is meshed: points may lie in it)."""
+    centre = ck.point(data["centre"], path + ("centre",)) if "centre" in data else (0.0, 0.0)
+    inner = ck.number(data, path, "inner_radius", 0.3, low=0.0, low_open=True,
+                      rule="the hole's radius")
+    outer = ck.number(data, path, "outer_radius", 1.0, low=0.0, low_open=True,
+                      rule="the outer radius")
+    if inner is not None and outer is not None and not inner < outer:
+        ck.fail(path + ("inner_radius",), f"{inner!r} is not allowed; it must be less than "
+                f"outer_radius = {outer!r}")
+        inner = None
+    out.update(centre=centre, inner_radius=inner, outer_radius=outer)
+    if not (centre and inner and outer):
+        return None
+    return DiscDomain(centre, outer, ANNULUS_EDGES[:1])
+
+
+def _check_holes(ck: Checker, data: Any, path: tuple) -> dict:
+    """``holes``: a table NAME = { circle | polygon } as for regions, or a list of such tables
+    (named "hole", "hole_1", ...)."""
+    if isinstance(data, list):
+        data = {(DEFAULT_HOLE_NAME if i == 0 else f"{DEFAULT_HOLE_NAME}_{i}"): v
+                for i, v in enumerate(data)}
+    return _check_regions(ck, data, path)
 
 
 def _polygon(ck: Checker, data: dict, path: tuple, out: dict) -> Domain | None:
@@ -279,6 +317,12 @@ def _lengths(geometry: dict, names: dict) -> dict[str, float]:
         else:
             out[k] = sum(math.dist(a, b) for a, b in zip(v, v[1:]))
     out.update(names["domain"].edge_lengths())
+    holes = dict(geometry.get("holes", {}))
+    if geometry.get("builder") == "annulus":
+        holes[ANNULUS_EDGES[1]] = ("circle", (0.0, 0.0, geometry["inner_radius"]))
+    for k, (kind, v) in holes.items():  # a hole's edge: its circle or closed polygon
+        out[k] = (2.0 * math.pi * v[2] if kind == "circle"
+                  else sum(math.dist(a, b) for a, b in zip(v, v[1:] + v[:1])))
     return out
 
 

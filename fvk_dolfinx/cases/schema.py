@@ -5,19 +5,25 @@ A case file is a plate problem in TOML, checked in full before any meshing, then
 The schema (every table but ``[geometry]``, ``[material]`` and ``[supports]`` is optional)::
 
     [case]            name, title, description, figure (the paper's label), claim
-    [geometry]        builder = "paper_plate" | "rectangle" | "disc" | "polygon" | "msh"
+    [geometry]        builder = "paper_plate" | "rectangle" | "disc" | "polygon" | "annulus"
+                                | "msh"
                       paper_plate: case, h, refine, order, max_cells
-                      rectangle:   corner, size, h, points, curves, regions, refine, order,
+                      rectangle:   corner, size, h, points, curves, regions, holes, refine,
+                                   order, max_cells
+                      disc:        centre, radius, h, points, curves, regions, holes, refine,
+                                   order, max_cells
+                      polygon:     vertices, h, points, curves, regions, holes, refine, order,
                                    max_cells
-                      disc:        centre, radius, h, points, curves, regions, refine, order,
-                                   max_cells
-                      polygon:     vertices, h, points, curves, regions, refine, order,
-                                   max_cells
-                      msh:         path (relative to the case file)
+                      annulus:     centre, inner_radius, outer_radius, h, points, curves,
+                                   regions, refine, order, max_cells (edges "inner", "outer")
+                      msh:         path (relative to the case file), holes = [NAME, ...]
+                                   (physical surfaces that are holes)
                       points  = { NAME = [x, y] }
                       curves  = { NAME = { segment = [[x, y], [x, y]] }
                                        | { polyline = [[x, y], ...] } | { circle = [x, y, r] } }
                       regions = { NAME = { circle = [x, y, r] } | { polygon = [[x, y], ...] } }
+                      holes   = the same as regions (each hole's edge is the edge NAME), or a
+                                list [{ circle = ...}, ...] (edges "hole", "hole_1", ...)
                       refine  = { NAME = [h_local, radius] }
                       max_cells (2e6): the largest estimated cell count
                                    (cases.geometry_table.estimate_cells)
@@ -105,7 +111,7 @@ def curve_kind(spec: CurveSpec) -> str:
 
 # --- the schema --------------------------------------------------------------------------------
 
-BUILDERS = ("paper_plate", "rectangle", "disc", "polygon", "msh")
+BUILDERS = ("paper_plate", "rectangle", "disc", "polygon", "annulus", "msh")
 EDGE_KINDS = ("free", "clamped", "simply_supported")
 INITIAL = STRATEGIES  # [solver] initial: the strategies of equilibria.find_stable_state
 # the paper's plates: case -> {curve name: kind} (the points are PAPER_POINTS)
@@ -121,13 +127,15 @@ TABLES = ("case", "geometry", "material", "defects", "supports", "solver", "outp
 CASE_KEYS = ("name", "title", "description", "figure", "claim")
 GEOMETRY_KEYS = {
     "paper_plate": ("builder", "case", "h", "refine", "order", "max_cells"),
-    "rectangle": ("builder", "corner", "size", "h", "points", "curves", "regions", "refine",
-                  "order", "max_cells"),
-    "disc": ("builder", "centre", "radius", "h", "points", "curves", "regions", "refine",
-             "order", "max_cells"),
-    "polygon": ("builder", "vertices", "h", "points", "curves", "regions", "refine", "order",
-                "max_cells"),
-    "msh": ("builder", "path"),
+    "rectangle": ("builder", "corner", "size", "h", "points", "curves", "regions", "holes",
+                  "refine", "order", "max_cells"),
+    "disc": ("builder", "centre", "radius", "h", "points", "curves", "regions", "holes",
+             "refine", "order", "max_cells"),
+    "polygon": ("builder", "vertices", "h", "points", "curves", "regions", "holes", "refine",
+                "order", "max_cells"),
+    "annulus": ("builder", "centre", "inner_radius", "outer_radius", "h", "points", "curves",
+                "regions", "refine", "order", "max_cells"),
+    "msh": ("builder", "path", "holes"),
 }
 MATERIAL_KEYS = ("E", "D", "nu")
 SUPPORT_KEYS = ("pins", "edges")

@@ -5,6 +5,8 @@ edges and interior curves (facets) and points (vertices):
 
 * :func:`rectangle`, :func:`disc`, :func:`polygon` and the paper's plates :func:`paper_plate`
   (gmsh, :mod:`~fvk_dolfinx.geometry.meshing`);
+* :func:`annulus` and ``holes=`` of the builders and of :func:`from_gmsh`: plates with meshed
+  holes, a :class:`HoledGeometry` (:mod:`~fvk_dolfinx.geometry.holes`);
 * :func:`from_gmsh`: a user's gmsh model or ``.msh`` / ``.geo`` file
   (:mod:`~fvk_dolfinx.geometry.gmsh_model`);
 * :func:`refine_geometry`: a Geometry refined, names and tags kept
@@ -26,7 +28,8 @@ from fvk_dolfinx.geometry.geometry import (
     owned_vertex_coordinates,
 )
 from fvk_dolfinx.geometry.gmsh_model import from_gmsh
-from fvk_dolfinx.geometry.meshing import disc, paper_plate, polygon, rectangle
+from fvk_dolfinx.geometry.holes import Hole, HoledGeometry, UnmeshedHoleError, declare_holes
+from fvk_dolfinx.geometry.meshing import annulus, disc, paper_plate, polygon, rectangle
 from fvk_dolfinx.geometry.refine import circle_projection, refine_geometry
 
 __all__ = [
@@ -36,11 +39,16 @@ __all__ = [
     "Circle",
     "CurveSpec",
     "Geometry",
+    "Hole",
+    "HoledGeometry",
     "Polyline",
     "Segment",
     "UnknownNameError",
+    "UnmeshedHoleError",
+    "annulus",
     "boundary_distance",
     "circle_projection",
+    "declare_holes",
     "disc",
     "from_gmsh",
     "locate_vertex",

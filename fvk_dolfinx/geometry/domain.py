@@ -161,7 +161,7 @@ class DiscDomain:
 
     def edge_lengths(self) -> dict[str, float]:
         """Edge name -> length (the circumference)."""
-        return {DISC_EDGE: 2.0 * math.pi * self.radius}
+        return {self.edge_names[0]: 2.0 * math.pi * self.radius}
 
     def signed_distance(self, xy: Sequence[float]) -> float:
         """Distance from ``xy`` to the circle: > 0 inside, < 0 outside."""
@@ -169,8 +169,8 @@ class DiscDomain:
                                         float(xy[1]) - self.centre[1])
 
     def edge_of(self, x: Sequence[float]) -> str:
-        """The one edge."""
-        return DISC_EDGE
+        """The one edge ("boundary", or the name given: the annulus's "outer")."""
+        return self.edge_names[0]
 
     def describe(self) -> str:
         """The shape in words, for messages."""

@@ -23,6 +23,7 @@ import numpy as np
 
 from fvk_dolfinx import compat
 from fvk_dolfinx.geometry.geometry import Geometry, make_geometry
+from fvk_dolfinx.geometry.holes import declare_holes
 from fvk_dolfinx.utils import on_root
 
 __all__ = ["GMSH_STAGE", "from_gmsh", "gmsh_session", "inspect_model"]
@@ -252,6 +253,7 @@ def from_gmsh(
     *,
     require: Iterable[str] = (),
     verbose: bool = False,
+    holes: Iterable[str] = (),
 ) -> Geometry:
     """A Geometry from a user's gmsh model or a ``.msh`` (or ``.geo``) file.
 
@@ -275,6 +277,9 @@ def from_gmsh(
         gdim: Geometric dimension of the mesh coordinates.
         require: Names that must be present (a clear error otherwise).
         verbose: Let gmsh print on rank 0 (file input only).
+        holes: Names of physical surfaces that are holes (meshed, so that the mesh is simply
+            connected): a HoledGeometry (:func:`fvk_dolfinx.geometry.holes.declare_holes`). A
+            plate refuses a mesh with a hole that has no cells.
 
     Returns:
         The Geometry.
@@ -292,7 +297,11 @@ def from_gmsh(
         model = model_or_path if comm.rank == 0 else None
         meta = on_root(comm, lambda: _read_user_model(model, require), GMSH_STAGE)
         mesh, cell_tags, facet_tags = compat.model_to_mesh(model, comm, 0, gdim)
-    return make_geometry(comm, mesh, cell_tags, facet_tags, meta)
+    geometry = make_geometry(comm, mesh, cell_tags, facet_tags, meta)
+    holes = [holes] if isinstance(holes, str) else list(holes)
+    if holes:  # --- holes hook: physical surfaces declared holes (fvk_dolfinx.geometry.holes)
+        return declare_holes(geometry, holes)
+    return geometry
 
 
 def _read_file(model, path, require: Iterable[str]) -> dict:

@@ -3,6 +3,8 @@
 * :func:`rectangle`, :func:`disc`, :func:`polygon` build the domain with gmsh's OpenCASCADE
   kernel and embed the named points, curves and regions with a boolean ``fragment`` (which also
   handles curves that cross each other or end on the boundary);
+* :func:`annulus`, and ``holes=`` of the three: plates with meshed holes
+  (:mod:`fvk_dolfinx.geometry.holes`);
 * :func:`paper_plate` gives the paper's 2 x 2 plates.
 
 The domain's shape is the one of :mod:`fvk_dolfinx.geometry.domain` (its ``edge_of`` names the
@@ -45,9 +47,10 @@ from fvk_dolfinx.geometry.domain import (
 )
 from fvk_dolfinx.geometry.geometry import Geometry, make_geometry
 from fvk_dolfinx.geometry.gmsh_model import GMSH_STAGE, gmsh_session, inspect_model
+from fvk_dolfinx.geometry.holes import HOLE_CELLS, HoledGeometry, declare_holes, hole_specs
 from fvk_dolfinx.utils import on_root
 
-__all__ = ["disc", "paper_plate", "polygon", "rectangle"]
+__all__ = ["annulus", "disc", "paper_plate", "polygon", "rectangle"]
 
 Points = Mapping[str, Sequence[float]] | None
 Curves = Mapping[str, CurveSpec] | None
@@ -287,7 +290,16 @@ def _build_model(model, domain, h, points, curves, regions, refine, order) -> di
     return inspect_model(model, _describe_inputs(points, curves))
 
 
-def _build(comm: MPI.Comm, domain, h, points, curves, regions, refine, order, verbose) -> Geometry:
+def _build(comm: MPI.Comm, domain, h, points, curves, regions, refine, order, verbose,
+           holes=None) -> Geometry:
+    if holes:  # --- holes hook: each hole a region bounded by its named curve, then declared
+        specs = on_root(comm, lambda: hole_specs(holes), GMSH_STAGE)
+        curves, regions = dict(curves or {}), dict(regions or {})
+        for name, spec in specs.items():
+            curves[name] = spec
+            regions[HOLE_CELLS.format(name)] = spec
+        geometry = _build(comm, domain, h, points, curves, regions, refine, order, verbose)
+        return declare_holes(geometry, {HOLE_CELLS.format(n): n for n in specs})
     with gmsh_session(comm, verbose) as model:
         meta = on_root(
             comm, lambda: _build_model(model, domain, h, points, curves, regions, refine, order),
@@ -307,6 +319,9 @@ _BUILDER_ARGS = """
             radius of it, growing linearly to h over a further distance 2 (h - h_local).
         order: Geometry order of the mesh, 1 or 2 (curved facets on circles).
         verbose: Let gmsh print (rank 0 only).
+        holes: Circles or closed Polylines inside the domain (a list: holes "hole", "hole_1",
+            ...; or name -> spec), meshed and declared holes: a HoledGeometry with one
+            traction-free edge per hole, named as the hole (docs/theory.md, "Inner edges").
 
     Returns:
         The Geometry.
@@ -323,7 +338,7 @@ _BUILDER_ARGS = """
 def rectangle(comm: MPI.Comm, corner: Sequence[float] = (0.0, 0.0),
               size: Sequence[float] = (2.0, 2.0), h: float = 0.1, points: Points = None,
               curves: Curves = None, regions: Curves = None, refine: Refine = None,
-              order: int = 1, *, verbose: bool = False) -> Geometry:
+              order: int = 1, *, verbose: bool = False, holes=None) -> Geometry:
     """The rectangle ``corner + [0, size[0]] x [0, size[1]]``, edges bottom, right, top, left.
 
     The default is the paper's 2 x 2 plate with the origin at a corner.
@@ -336,12 +351,13 @@ def rectangle(comm: MPI.Comm, corner: Sequence[float] = (0.0, 0.0),
     if comm.bcast(not (w > 0 and hh > 0), root=0):
         raise ValueError(f"rectangle size must be positive, got {tuple(size)!r}")
     domain = rectangle_domain(corner, (w, hh))
-    return _build(comm, domain, h, points, curves, regions, refine, order, verbose)
+    return _build(comm, domain, h, points, curves, regions, refine, order, verbose, holes)
 
 
 def disc(comm: MPI.Comm, centre: Sequence[float] = (0.0, 0.0), radius: float = 1.0,
          h: float = 0.1, points: Points = None, curves: Curves = None, regions: Curves = None,
-         refine: Refine = None, order: int = 1, *, verbose: bool = False) -> Geometry:
+         refine: Refine = None, order: int = 1, *, verbose: bool = False,
+         holes=None) -> Geometry:
     """The disc of centre ``centre`` and radius ``radius``; its edge is named "boundary".
 
     Args:
@@ -351,12 +367,13 @@ def disc(comm: MPI.Comm, centre: Sequence[float] = (0.0, 0.0), radius: float = 1
     if comm.bcast(not (float(radius) > 0), root=0):
         raise ValueError(f"disc radius must be positive, got {radius!r}")
     domain = DiscDomain(as_xy(centre, "centre"), float(radius))
-    return _build(comm, domain, h, points, curves, regions, refine, order, verbose)
+    return _build(comm, domain, h, points, curves, regions, refine, order, verbose, holes)
 
 
 def polygon(comm: MPI.Comm, vertices: Sequence[Sequence[float]], h: float = 0.1,
             points: Points = None, curves: Curves = None, regions: Curves = None,
-            refine: Refine = None, order: int = 1, *, verbose: bool = False) -> Geometry:
+            refine: Refine = None, order: int = 1, *, verbose: bool = False,
+            holes=None) -> Geometry:
     """The simple polygon through ``vertices``; edge "edge<i>" runs from vertex i to i + 1.
 
     Args:
@@ -368,7 +385,38 @@ def polygon(comm: MPI.Comm, vertices: Sequence[Sequence[float]], h: float = 0.1,
     if comm.bcast(len(set(verts)) != len(verts) or len(verts) < 3, root=0):
         raise ValueError(f"polygon needs >= 3 distinct vertices, got {vertices!r}")
     domain = PolygonDomain(verts, tuple(f"edge{i}" for i in range(len(verts))))
-    return _build(comm, domain, h, points, curves, regions, refine, order, verbose)
+    return _build(comm, domain, h, points, curves, regions, refine, order, verbose, holes)
+
+
+def annulus(comm: MPI.Comm, inner_radius: float = 0.3, outer_radius: float = 1.0,
+            h: float = 0.1, centre: Sequence[float] = (0.0, 0.0), points: Points = None,
+            curves: Curves = None, regions: Curves = None, refine: Refine = None,
+            order: int = 1, *, inner: str = "inner", outer: str = "outer",
+            verbose: bool = False) -> HoledGeometry:
+    """The annulus ``inner_radius < |x - centre| < outer_radius``, its hole meshed.
+
+    Edges: ``outer`` (the outer circle, default "outer") and ``inner`` (the hole's edge,
+    default "inner"; also the hole's name in ``holes``). Points may lie in the hole (a
+    disclination or dislocation there is a Frank angle or Burgers vector around it).
+
+    Args:
+        comm: Communicator of the mesh.
+        inner_radius, outer_radius: The radii, ``0 < inner_radius < outer_radius``.
+        centre: Centre.
+        inner, outer: Names of the two edges.
+        h, points, curves, regions, refine, order, verbose: As for :func:`disc`.
+
+    Returns:
+        The HoledGeometry (one hole, ``inner``).
+    """
+    a, b = float(inner_radius), float(outer_radius)
+    if comm.bcast(not (0 < a < b and math.isfinite(b)), root=0):
+        raise ValueError(f"annulus radii must satisfy 0 < inner_radius < outer_radius, got "
+                         f"{inner_radius!r}, {outer_radius!r}")
+    c = as_xy(centre, "centre")
+    domain = DiscDomain(c, b, (outer,))
+    return _build(comm, domain, h, points, curves, regions, refine, order, verbose,
+                  {inner: Circle(c, a)})
 
 
 for _builder in (rectangle, disc, polygon):

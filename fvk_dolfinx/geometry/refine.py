@@ -23,6 +23,7 @@ import ufl
 
 from fvk_dolfinx import compat
 from fvk_dolfinx.geometry.geometry import Geometry, make_geometry
+from fvk_dolfinx.geometry.holes import HoledGeometry, with_holes
 
 __all__ = ["circle_projection", "refine_geometry"]
 
@@ -226,7 +227,8 @@ def refine_geometry(geometry: Geometry, marked: np.ndarray | None = None,
 
     Returns:
         A new Geometry (distributed again, ghosted by shared facets) with the same regions,
-        edges, curves and points (still vertices). Collective.
+        edges, curves and points (still vertices), and the same holes (a HoledGeometry).
+        Collective.
     """
     msh = geometry.mesh
     order = compat.coordinate_degree(msh)
@@ -249,6 +251,9 @@ def refine_geometry(geometry: Geometry, marked: np.ndarray | None = None,
     mesh, cell_tags, facet_tags = _distribute(msh.comm, order, root)
     meta = {"regions": dict(geometry.regions), "edges": dict(geometry.edges),
             "curves": dict(geometry.curves), "points": dict(geometry.points)}
-    return make_geometry(msh.comm, mesh, cell_tags, facet_tags, meta)
+    refined = make_geometry(msh.comm, mesh, cell_tags, facet_tags, meta)
+    if isinstance(geometry, HoledGeometry):  # --- holes hook: the same tags, the same holes
+        return with_holes(refined, geometry.holes)
+    return refined
 
 
