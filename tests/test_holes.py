@@ -275,6 +275,7 @@ def test_frank_angle_about_another_point(comm):
 # --- (c) convergence --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.convergence
 def test_energy_convergence(comm):
     """The grown annulus's energy error falls at the element's rate, h^(2(k-1)) = h^2 for P2
