@@ -29,7 +29,9 @@ from dolfinx import fem
 from scipy.integrate import quad
 
 from fvk_dolfinx import cases, energy
-from fvk_dolfinx.analysis.forces import defect_forces
+from fvk_dolfinx.analysis.annulus import distance_to_boundary, point_defects
+from fvk_dolfinx.analysis.forces import background_state, defect_forces
+from fvk_dolfinx.analysis.summary import state_summary
 from fvk_dolfinx.defects import (
     BendingGrowth,
     EdgeDislocation,
@@ -49,9 +51,9 @@ from fvk_dolfinx.geometry import (
     refine_geometry,
 )
 from fvk_dolfinx.holes import one_sided
-from fvk_dolfinx.plotting import sheet_cells
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
+from fvk_dolfinx.plotting import sheet_cells
 
 A, B = 0.3, 1.0  # the annulus a < r < b of the issue
 E, NU = 1.0, 0.3
@@ -585,3 +587,53 @@ def test_hole_cells_hold_no_w(comm):
     inside = np.hypot(xy[:, 0], xy[:, 1]) < 0.9 * A  # (the edge's chords dip to 0.95 a)
     assert np.all(state.u.x.array[np.asarray(dofs)[inside]] == 0.0)
     assert state.max_abs_deflection() > 0
+
+
+def test_forces_see_the_holes(comm):
+    """The force's annulus is bounded by a hole's edge as by the outer edge; a source in a hole
+    is the hole's charge: not a movable defect, and kept with the fixed sources of the
+    background (analysis/annulus.py, analysis/forces.py hooks). Without them the distance
+    would be 0.4 (to the outer circle, the annulus crossing the hole) and the disclination a
+    defect to move."""
+    geo = annulus(comm, A, B, h=0.2, points={"c": (0.0, 0.0), "d": (0.6, 0.0)})
+    defects = [WedgeDisclination("c", OMEGA), EdgeDislocation("d", (0.0, 0.01)),
+               StretchingGrowth(G)]
+    plate = FvKPlate(geo, Material(E=E, D=1.0, nu=NU), defects, edges=SS_OUTER)
+    assert [i for i, _, _ in point_defects(plate)] == [1]
+    # the hole's edge is 0.3 away (its chords at h = 0.2 dip inwards by < 0.02)
+    assert abs(distance_to_boundary(plate, (0.6, 0.0)) - 0.3) < 0.02
+    bg = background_state(plate)
+    kinds = [type(d).__name__ for d in bg.plate.defects]
+    assert kinds == ["WedgeDisclination", "StretchingGrowth"]
+
+
+def test_void_eps_refused(comm):
+    """void_eps is the modulus factor of meshed holes: refused out of (0, 1) or without
+    holes, naming the value."""
+    material = Material(E=E, D=1.0, nu=NU)
+    with pytest.raises(ValueError, match=r"void_eps = 2\.0 is not allowed"):
+        FvKPlate(annulus(comm, A, B, h=0.2), material, [], edges=SS_OUTER, void_eps=2.0)
+    with pytest.raises(ValueError, match="no holes"):
+        FvKPlate(disc(comm, h=0.3), material, [], edges={"boundary": "clamped"},
+                 void_eps=1e-3)
+
+
+def test_summary_over_the_sheet(comm):
+    """The case summary's stress RMS is over the sheet (the holes carry no stress and no area):
+    grown annulus against its closed form, the angular mean of sigma_11^2 being
+    (3 s_rr^2 + 2 s_rr s_tt + 3 s_tt^2)/8. Measured (P3, h = 0.1): 3.6e-4 below; over the
+    whole mesh (hole included) it would be sqrt(0.91) = 0.954 of it; bound 1.5 %."""
+    plate = flat_plate(comm, [StretchingGrowth(G)])
+    summary = state_summary(plate.solve())
+    _, _, dphi = grown_annulus()
+
+    def d2phi(r):
+        return -3 * E * G * r**2 / 16 + E * G * (A * A + B * B) / 16 + E * G * A**2 * B**2 / (
+            16 * r * r)
+
+    def density(r):
+        srr, stt = dphi(r) / r, d2phi(r)
+        return (3 * srr**2 + 2 * srr * stt + 3 * stt**2) / 8 * 2 * math.pi * r
+
+    rms = math.sqrt(quad(density, A, B, epsrel=1e-12)[0] / (math.pi * (B * B - A * A)))
+    assert abs(summary["rms_sigma"]["sigma_11"] / rms - 1) < 0.015
