@@ -5,11 +5,11 @@ plate makes Phi affine there, ``a0 + a1 x + a2 y`` with three unknown constants 
 (fvk_dolfinx.holes), so that its edge is traction-free and the displacement single-valued
 around it unless a source in the hole prescribes a Frank angle or a Burgers vector.
 
-Today's main imposes Phi = d_n Phi = 0 on every boundary loop: on an inner loop that forces the
-three constants to zero, a disclination and a dislocation in each hole. Every closed-form test
-below fails there (and the builders have no holes=, the plate no hole model); the comments say
-what main's model gives. The flat problems have w = 0 (no bending source, w held on the outer
-edge), so that Phi solves ``(1/E) Lap^2 Phi = source`` on its own.
+Before issue 25 the package imposed Phi = d_n Phi = 0 on every boundary loop: on an inner loop
+that forces the three constants to zero, a disclination and a dislocation in each hole. Every
+closed-form test below fails there (and the builders had no holes=, the plate no hole model);
+the comments say what that old model gives. The flat problems have w = 0 (no bending source,
+w held on the outer edge), so that Phi solves ``(1/E) Lap^2 Phi = source`` on its own.
 
 Run on 2 ranks too: ``./fvk-env mpirun -n 2 python3 -m pytest -q tests/test_holes.py``; the
 SERIAL_* figures are the serial values, which 2 ranks must reproduce to 1e-9 (the mesh is made
@@ -121,7 +121,7 @@ def disclination_annulus(omega=OMEGA, a=A, b=B, E=E):
 
 
 def clamped_grown_annulus(a=A, b=B, E=E, g=G):
-    """Main's model of the grown annulus: Phi = Phi' = 0 on both circles (r^2 ln r allowed)."""
+    """The old model of the grown annulus: Phi = Phi' = 0 on both circles (r^2 ln r allowed)."""
     rows, rhs = [], []
     for r in (a, b):
         rows += [[1, r * r, math.log(r), r * r * math.log(r)],
@@ -140,7 +140,7 @@ def clamped_grown_annulus(a=A, b=B, E=E, g=G):
 
 
 def test_closed_forms():
-    """The closed forms on their own: boundary conditions, energies two ways, main's value."""
+    """The closed forms on their own: boundary conditions, energies two ways, the old value."""
     U, s_a, dphi = grown_annulus()
     for r in (A, B):
         assert abs(dphi(r) / r) < 1e-15
@@ -148,8 +148,8 @@ def test_closed_forms():
     assert abs(axisymmetric_energy(dphi, d2) / U - 1) < 1e-7  # (finite differences: 1e-9)
     assert abs(d2(A) - s_a) < 1e-8
     assert abs(U - 6.165138326974778e-3) < 1e-15
-    main = clamped_grown_annulus()
-    assert 12.5 < U / main < 13.2  # the issue: "about 13 times larger" (main measured 4.64e-4)
+    old = clamped_grown_annulus()
+    assert 12.5 < U / old < 13.2  # the issue: "about 13 times larger" (old model: 4.64e-4)
     phi, dphi, d2phi = disclination_annulus()
     for r in (A, B):
         assert abs(dphi(r) / r) < 1e-15
@@ -192,7 +192,7 @@ SERIAL_DISCLINATION = 3.3476727921945054e-05  # h = 0.05
 def test_grown_annulus(comm):
     """Uniform stretching growth Lap Q = 1 on the flat annulus 0.3 < r < 1 (issue 25).
 
-    Closed form U = 6.1651e-3 and sigma_thth(a) = E g (b^2 - a^2)/8 = 0.11375. Main: 4.64e-4
+    Closed form U = 6.1651e-3 and sigma_thth(a) = E g (b^2 - a^2)/8 = 0.11375. Old model: 4.64e-4
     measured (its model's closed form, Phi = Phi' = 0 on both circles: 4.79e-4), 13 times too
     small, with sigma_thth(a) of the wrong size. Tolerances: P3 on curved cells at h = 0.1,
     measured errors 8.5e-5 (energy) and 1.2e-2 (the edge mean of sigma_tt, from the cellwise
@@ -213,7 +213,7 @@ def test_grown_annulus(comm):
 def test_growth_on_the_sheet_only(comm):
     """``StretchingGrowth(in_holes=False)``: the hole lacks the growth's charge g pi a^2, which
     is a wedge disclination of angle -g pi a^2 at its centre added to the default. Closed form:
-    the two Airy functions superposed (the flat problem is linear). Main's model has no such
+    the two Airy functions superposed (the flat problem is linear). The old model has no such
     choice (and its value, 4.64e-4, matches neither)."""
     plate = flat_plate(comm, [StretchingGrowth(G, in_holes=False)])
     plate.solve()
@@ -237,9 +237,9 @@ def test_disclination_in_hole(comm):
     """A wedge disclination at the centre, inside the hole: the Frank angle around the hole.
 
     Closed form with the r^2 ln r term (disclination_annulus): U = 3.3477e-5, the edge mean of
-    sigma_tt at r = a. On main the site is outside the mesh (an unmeshed hole) and Phi = d_n Phi
-    = 0 on the inner circle gives Phi = 0, U = 0; with the hole meshed as an ordinary region
-    main solves the full disc instead, E omega^2 / (32 pi) = 9.95e-5. Tolerances: measured
+    sigma_tt at r = a. In the old model the site lay outside the mesh (an unmeshed hole) and
+    Phi = d_n Phi = 0 on the inner circle gave Phi = 0, U = 0; with the hole meshed as an
+    ordinary region it solved the full disc instead, E omega^2 / (32 pi) = 9.95e-5. Measured
     (P3, h = 0.05) 2.0e-5 and 5.8e-3 (at h = 0.1: 2.6e-4 and 2.0e-2, the O(h^2) of the edge
     mean); bounds 1e-4 and 1.5e-2.
     """
@@ -257,8 +257,8 @@ def test_frank_angle_about_another_point(comm):
     """The three constants: a disclination omega at o in the hole is a Frank angle omega about
     the centre plus a Burgers vector, ``-omega Phi(o) = -omega (a0 + a1 o1 + a2 o2)``, which is
     the centred disclination and an edge dislocation ``b = (omega o2, -omega o1)/2`` in the hole
-    (term ``-2 (b1 a2 - b2 a1)``). Exact on the discrete level: agreement to round-off. Main
-    cannot place either in a hole."""
+    (term ``-2 (b1 a2 - b2 a1)``). Exact on the discrete level: agreement to round-off. The old
+    model could place neither in a hole."""
     o = (0.12, -0.07)
     b = (OMEGA * o[1] / 2, -OMEGA * o[0] / 2)
     pts = {"c": (0.0, 0.0), "o": o}
@@ -325,8 +325,8 @@ def test_hole_edge_for_w(comm, inner, outer):
     """Bending of the annulus under a uniform load (BendingGrowth: q = -D (1 + nu) Lap P), E
     tiny so that the membrane does not couple: the hole's edge free (nothing), clamped (w = 0
     and the one-sided Nitsche slope term) or simply supported (w = 0). Closed form: the
-    axisymmetric Kirchhoff solution (plate_bending). On main the hole is not a region of the
-    plate (no holes=); with an unmeshed hole main's w side is the same as this one: the test
+    axisymmetric Kirchhoff solution (plate_bending). In the old model the hole was no region of
+    the plate (no holes=); with an unmeshed hole the old w side is the same as this one: the test
     guards the void method's w terms (sheet cells and facets only). P3, h = 0.1: measured
     errors 1.6e-4, 3.5e-4 and 0.9e-4 (in the order of the parameters); bound 1e-3."""
     lap_p = -1.0
@@ -347,8 +347,8 @@ def test_image_force_towards_hole(comm):
     energy-momentum flux through an annulus in the sheet) against a central difference of the
     solved Pi in the site (an independent computation). The hole attracts: F_x < 0; F_y = 0 by
     symmetry. Measured: 0.22 % apart (the same set-up without the hole, the site 0.25 from the
-    outer edge: 0.13 %); bound 1 %. Main has no hole model (its inner loop, Phi = d_n Phi = 0,
-    is a hole holding the dislocation's image Frank angle and Burgers vector).
+    outer edge: 0.13 %); bound 1 %. The old model had no hole model (its inner loop, Phi = d_n Phi
+    = 0, is a hole holding the dislocation's image Frank angle and Burgers vector).
     """
     site, delta, rc = (0.5, 0.0), 0.005, 0.03
     geo = disc(comm, h=0.05, points={"site": site}, holes=[Circle((0.0, 0.0), 0.25)],
@@ -400,7 +400,7 @@ def test_stress_concentration_at_small_hole(comm):
     equibiaxial stress sigma0 = 8.4257e-3 inside (ring_growth_stress); a hole of radius 0.05 at
     (0.25, 0) sits in it. Measured: the edge mean of sigma_tt is 1.994 sigma0 (P3, curved cells,
     h = 0.1 refined to 0.01 at the hole); the ring's image of the hole perturbs it by about
-    (a/d)^2 = 2 % at most (d = 0.35 to the ring); bound 1.5 %. Main's model (Phi = d_n Phi = 0 on
+    (a/d)^2 = 2 % at most (d = 0.35 to the ring); bound 1.5 %. The old model (Phi = d_n Phi = 0 on
     the unmeshed hole, emulated): -6.60 sigma0.
     """
     r0, a = 0.6, 0.05
@@ -477,7 +477,7 @@ def _from_gmsh(comm, filled: bool, **kw):
 
 
 def test_unmeshed_hole_refused(comm):
-    """A mesh with a hole that has no cells (the issue's silent wrong answer: main returns
+    """A mesh with a hole that has no cells (the issue's silent wrong answer: the old model returns
     4.64e-4 for the grown annulus on it) is refused, saying how to mesh and name the hole;
     the same ring with the hole meshed and declared is solved (close to the annulus builder)."""
     geo = _from_gmsh(comm, filled=False)

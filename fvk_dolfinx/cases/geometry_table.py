@@ -25,6 +25,7 @@ from fvk_dolfinx.cases.schema import (
     type_name,
 )
 from fvk_dolfinx.geometry.domain import (
+    ANNULUS_EDGES,
     BULK,
     DISC_EDGE,
     GRADING,
@@ -39,9 +40,7 @@ from fvk_dolfinx.geometry.domain import (
 )
 from fvk_dolfinx.geometry.holes import DEFAULT_HOLE_NAME
 
-__all__ = ["ANNULUS_EDGES", "check_cells", "check_geometry", "domain_text", "estimate_cells"]
-
-ANNULUS_EDGES = ("outer", "inner")  # fvk_dolfinx.geometry.annulus's edges
+__all__ = ["check_cells", "check_geometry", "domain_text", "estimate_cells"]
 
 
 def domain_text(domain: Domain | None) -> str:

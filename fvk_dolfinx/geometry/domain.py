@@ -20,6 +20,7 @@ from fvk_dolfinx.geometry.curves import Circle, Segment
 from fvk_dolfinx.utils import point_segment_distances
 
 __all__ = [
+    "ANNULUS_EDGES",
     "BOUNDARY_TOL",
     "BULK",
     "DISC_EDGE",
@@ -40,6 +41,7 @@ __all__ = [
 BULK = "bulk"  # the region of the cells in no named region
 RECTANGLE_EDGES = ("bottom", "right", "top", "left")
 DISC_EDGE = "boundary"
+ANNULUS_EDGES = ("outer", "inner")  # the annulus's edges: the outer circle, the hole's edge
 GRADING = 2.0  # width of the size transition of a refined zone, per unit of size difference
 BOUNDARY_TOL = 1e-8  # relative to the domain's diameter: closer to the boundary is "on" it
 

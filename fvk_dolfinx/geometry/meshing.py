@@ -36,6 +36,7 @@ import numpy as np
 from fvk_dolfinx import compat
 from fvk_dolfinx.geometry.curves import Circle, CurveSpec, Polyline, Segment, as_sequence, as_xy
 from fvk_dolfinx.geometry.domain import (
+    ANNULUS_EDGES,
     BULK,
     GRADING,
     PAPER_CASES,
@@ -391,7 +392,7 @@ def polygon(comm: MPI.Comm, vertices: Sequence[Sequence[float]], h: float = 0.1,
 def annulus(comm: MPI.Comm, inner_radius: float = 0.3, outer_radius: float = 1.0,
             h: float = 0.1, centre: Sequence[float] = (0.0, 0.0), points: Points = None,
             curves: Curves = None, regions: Curves = None, refine: Refine = None,
-            order: int = 1, *, inner: str = "inner", outer: str = "outer",
+            order: int = 1, *, inner: str = ANNULUS_EDGES[1], outer: str = ANNULUS_EDGES[0],
             verbose: bool = False) -> HoledGeometry:
     """The annulus ``inner_radius < |x - centre| < outer_radius``, its hole meshed.
 
