@@ -60,6 +60,7 @@ E, NU = 1.0, 0.3
 G = 1.0  # Lap Q of the uniform stretching growth
 OMEGA = 0.1  # Frank angle of the disclination in the hole
 SS_OUTER = {"outer": "simply_supported"}  # holds w (no rigid modes); Phi's edges stay free
+TINY_E = 1e-4  # the membrane of the w-side tests (test_hole_edge_for_w)
 
 
 # --- closed forms (docs/derivations/holes.md) -----------------------------------------------
@@ -328,11 +329,15 @@ def test_hole_edge_for_w(comm, inner, outer):
     axisymmetric Kirchhoff solution (plate_bending). In the old model the hole was no region of
     the plate (no holes=); with an unmeshed hole the old w side is the same as this one: the test
     guards the void method's w terms (sheet cells and facets only). P3, h = 0.1: measured
-    errors 1.6e-4, 3.5e-4 and 0.9e-4 (in the order of the parameters); bound 1e-3."""
+    errors 1.6e-4, 3.5e-4 and 0.9e-4 (in the order of the parameters), the same to 3 digits
+    with E = 1e-8; bound 1e-3. E = 1e-4 (TINY_E): the coupling, about E w^2 / D = 4e-8 of the
+    bending, is negligible, and the system stays well scaled (with E = 1e-8 the Phi rows are
+    1e8 times the w rows, and MUMPS's 2-rank factorisation failed once in about ten runs on a
+    loaded machine)."""
     lap_p = -1.0
     q = -1.0 * (1 + NU) * lap_p
     geo = annulus(comm, A, B, h=0.1, order=2)
-    plate = FvKPlate(geo, Material(E=1e-8, D=1.0, nu=NU), [BendingGrowth(lap_p)],
+    plate = FvKPlate(geo, Material(E=TINY_E, D=1.0, nu=NU), [BendingGrowth(lap_p)],
                      edges={"inner": inner, "outer": outer}, degree=3)
     plate.solve()
     assert abs(plate.energies()["bending"] / plate_bending(inner, outer, q) - 1) < 1e-3
@@ -575,7 +580,7 @@ def test_stability_bookkeeping(comm):
 def test_hole_cells_hold_no_w(comm):
     """w = 0 off the sheet; pictures and summaries skip the holes' cells."""
     geo = annulus(comm, A, B, h=0.2)
-    plate = FvKPlate(geo, Material(E=1e-8, D=1.0, nu=NU), [BendingGrowth(-1.0)],
+    plate = FvKPlate(geo, Material(E=TINY_E, D=1.0, nu=NU), [BendingGrowth(-1.0)],
                      edges={"outer": "clamped"})
     state = plate.solve()
     keep = sheet_cells(plate)
