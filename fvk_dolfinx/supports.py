@@ -288,9 +288,10 @@ def check_point_terms(plate) -> None:
 def boundary_conditions(plate, pins: Sequence) -> tuple[list, int]:
     """The plate's Dirichlet conditions and its number of free Phi dofs (collective).
 
-    Phi = ``plate.airy_boundary`` (0 unless a membrane load is applied) on the whole boundary
+    Phi = ``plate.airy_boundary`` (0 unless a membrane load is applied) on the outer boundary
     (``d_n Phi`` is weak, in the forms), w = 0 on clamped
-    and simply supported edges and at the pins (mesh nodes). Raises
+    and simply supported edges and at the pins (mesh nodes); with holes
+    (:mod:`fvk_dolfinx.holes`) also w = 0 off the sheet, and Phi's followers are not free. Raises
     ValueError for a pin off the mesh's nodes or constraints that leave a rigid mode of w.
     """
     msh, W = plate.mesh, plate.W
@@ -316,11 +317,15 @@ def boundary_conditions(plate, pins: Sequence) -> tuple[list, int]:
 
     if plate.foundation is None:  # a foundation holds the rigid modes (fvk_dolfinx.foundation)
         _check_rigid_modes(plate, held, pins)
+    if plate.holes is not None:  # --- holes hook: w = 0 off the sheet (no rigid-mode hold)
+        bcs.append(plate.holes.deflection_bc(plate))
 
     # Free Phi dofs: the Phi block of the Hessian is negative definite on them (docs/theory.md,
     # "Solving and stability").
     imap = V1.dofmap.index_map
     n_fixed = int(global_sum(plate.comm, np.count_nonzero(airy_dofs[1] < imap.size_local)))
+    if plate.holes is not None:  # --- holes hook: follower Phi dofs are not free
+        n_fixed += plate.holes.n_constrained
     return bcs, imap.size_global - n_fixed
 
 
