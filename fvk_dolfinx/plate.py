@@ -419,22 +419,25 @@ class FvKPlate:
                                     h=self.cell_size) + sum(folds)
         stretching = energy.cip_energy(phi, self.membrane_compliance, 1.0 / E, beta,
                                        dx, dS, ds, h=self.cell_size)
-        if self._load is not None:  # --- applied membrane load hook: d_n Phi = lam d_n Phi_ff
-            stretching += self._load.stretching_terms(self, phi)
         if self.foundation is not None:  # --- foundation hook (fvk_dolfinx.foundation)
             others.append(self.foundation.energy(self))
 
-        def coupling(f):
-            c = energy.coupling_energy(f, phi, dx, dS, ds, sign=COUPLING_FACET_SIGN)
-            if self._load is not None:  # --- applied membrane load hook: exterior slope
-                c += self._load.coupling_terms(self, f, COUPLING_FACET_SIGN)
-            return c
+        def plain_coupling(f):
+            return energy.coupling_energy(f, phi, dx, dS, ds, sign=COUPLING_FACET_SIGN)
 
         if self.holes is not None:  # --- holes hook: w terms on the sheet, Phi affine in holes
-            bending, stretching, coupling = self.holes.energies(
+            bending, stretching, plain_coupling = self.holes.energies(
                 self, w - w0 if w0 is not None else w, phi, ds_clamped, beta,
                 COUPLING_FACET_SIGN)
             bending += sum(folds)
+        if self._load is not None:  # --- applied membrane load hook: d_n Phi = lam d_n Phi_ff
+            stretching += self._load.stretching_terms(self, phi)
+
+        def coupling(f):
+            c = plain_coupling(f)
+            if self._load is not None:  # --- applied membrane load hook: exterior slope
+                c += self._load.coupling_terms(self, f, COUPLING_FACET_SIGN)
+            return c
 
         Pi = bending - stretching + coupling(w)
         for f in ([w0] if w0 is not None else []) + ([lam * self.psi] if self.psi else []):

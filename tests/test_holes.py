@@ -51,6 +51,7 @@ from fvk_dolfinx.geometry import (
     refine_geometry,
 )
 from fvk_dolfinx.holes import one_sided
+from fvk_dolfinx.loads import MembraneLoad
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
 from fvk_dolfinx.plotting import sheet_cells
@@ -422,6 +423,61 @@ def test_stress_concentration_at_small_hole(comm):
     plate.solve()
     assert abs(sigma0 - 8.425693861e-3) < 1e-11
     assert abs(edge_mean_hoop(plate, "small") / (2 * sigma0) - 1) < 0.015
+
+
+def kirsch_finite_disc(a, R, sigma0):
+    """sigma_tt on the hole r = a of a disc r < R under the uniaxial edge traction sigma0 e1 e1:
+    the exact plane-stress solution as ``sigma_tt(a, theta) = m + c2 cos 2 theta``.
+
+    Airy: ``Phi = P r^2 + Q ln r + (A r^2 + B r^4 + C r^-2 + D0) cos 2 theta``; the far field
+    ``sigma0 y^2/2 = sigma0 r^2 (1 - cos 2 theta)/4`` gives the tractions at R, r = a is free.
+    Radial and shear stress of ``f(r) cos 2 theta``: ``(f'/r - 4 f/r^2) cos``,
+    ``2 (f'/r - f/r^2) sin``; hoop: ``f''``. m = sigma0 / (1 - a^2/R^2) (Lame), c2 -> -2 sigma0
+    as a/R -> 0 (Kirsch: 3 sigma0 at theta = pi/2)."""
+    def rows(r):  # [sigma_rr coefficient, sigma_rt coefficient] of A, B, C, D0
+        return np.array([[2 - 4, 4 * r * r - 4 * r * r, -2 / r**4 - 4 / r**4, -4 / r**2],
+                         [2 * (2 - 1), 2 * (4 * r * r - r * r), 2 * (-2 / r**4 - 1 / r**4),
+                          2 * (-1 / r**2)]])
+    M = np.vstack([rows(a), rows(R)])
+    rhs = np.array([0.0, 0.0, sigma0 / 2, -sigma0 / 2])
+    A_, B_, C_, _ = np.linalg.solve(M, rhs)
+    c2 = 2 * A_ + 12 * B_ * a * a + 6 * C_ / a**4
+    return sigma0 / (1 - a * a / (R * R)), c2
+
+
+def test_kirsch_uniaxial_with_an_applied_load(comm):
+    """Holes and applied membrane loads together: a free hole a = 0.1 at the centre of a disc
+    R = 1 under MembraneLoad.uniaxial(sigma0) on the outer edge (Phi prescribed there, affine
+    with free constants on the hole's edge). The hoop stress on the hole's edge, as its mean and
+    its cos 2 theta moment, against the exact finite-disc solution (kirsch_finite_disc: mean
+    1.0101 sigma0, c2 = -2.0814 sigma0, i.e. 3.09 sigma0 at the top of the hole). Measured (P3,
+    curved cells, h = 0.15): c2 off by -3.0 %, -0.96 %, -0.25 % with the hole's cells a/5,
+    a/10, a/20 (the one-sided cellwise stress on the edge converges at about 2), the mean by
+    -0.1 % .. -1 %; at a/10 (here) bounds 0.5 % (mean) and 1.5 % (c2). Before the load's
+    Nitsche terms reached the holed plate's forms (a merge bug): mean 0, c2 -3.98 sigma0."""
+    a, sigma0 = 0.1, 1.0
+    geo = disc(comm, h=0.15, holes={"small": Circle((0.0, 0.0), a)},
+               refine={"small": (a / 10, 2 * a)}, order=2)
+    plate = FvKPlate(geo, Material(E=E, D=1.0, nu=NU), edges={"boundary": "simply_supported"},
+                     degree=3, membrane_load=MembraneLoad.uniaxial(sigma0))
+    plate.solve()
+    m, c2 = kirsch_finite_disc(a, 1.0, sigma0)
+    w, phi = ufl.split(plate.u)
+    x = ufl.SpatialCoordinate(plate.mesh)
+    cos2 = (x[0] ** 2 - x[1] ** 2) / (x[0] ** 2 + x[1] ** 2)
+    n = ufl.FacetNormal(plate.mesh)
+    t = ufl.as_vector([-n[1], n[0]])
+    s_tt = one_sided(ufl.dot(t, ufl.dot(energy.airy_stress(phi), t)), plate.holes.chi)
+    dS = plate.measures.dS(plate.geometry.edges["small"])
+    moments = [_sum(comm, fem.assemble_scalar(fem.form(f * dS)))
+               for f in (s_tt, s_tt * cos2("+"), cos2("+") ** 2)]
+    mean = moments[0] / plate.geometry.length("small")
+    moment = moments[1] / moments[2]
+    if comm.rank == 0:
+        print(f"kirsch: mean {mean:.5f} vs {m:.5f}, c2 {moment:.5f} vs {c2:.5f}")
+    assert abs(mean / m - 1) < 0.005
+    assert abs(moment / c2 - 1) < 0.015
+    assert abs((mean - moment) / (m - c2) - 1) < 0.01  # the peak at theta = pi/2, ~3 sigma0
 
 
 # --- building and refusing ----------------------------------------------------------------------
