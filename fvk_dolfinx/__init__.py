@@ -6,6 +6,11 @@ from fvk_dolfinx import compat  # noqa: F401  (first: refuses an unsupported DOL
 from fvk_dolfinx.analysis.adaptivity import adapt
 from fvk_dolfinx.analysis.deflated_continuation import deflated_continuation
 from fvk_dolfinx.analysis.forces import defect_forces
+from fvk_dolfinx.analysis.geometric_potential import (
+    GaussianBump,
+    disclination_potential,
+    dislocation_potential,
+)
 from fvk_dolfinx.analysis.relaxation import relax_defects
 from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.defects import (
@@ -58,6 +63,7 @@ __all__ = [
     "Foundation",
     "FvKPlate",
     "FvKState",
+    "GaussianBump",
     "Geometry",
     "Material",
     "MembraneLoad",
@@ -78,6 +84,8 @@ __all__ = [
     "defect_forces",
     "deflated_continuation",
     "disc",
+    "disclination_potential",
+    "dislocation_potential",
     "find_stable_state",
     "from_gmsh",
     "paper_plate",

@@ -1,2 +1,2 @@
-"""Analyses of solved plates: buckling, stable states and all equilibria, defect forces,
-error indicators and adaptivity, summaries."""
+"""Analyses of solved plates: buckling, stable states and all equilibria, defect forces, the
+geometric potential on a substrate, error indicators and adaptivity, summaries."""

@@ -20,13 +20,14 @@ only the second derivatives a C0 element has cellwise:
           + int q [ s_Phi Phi_,k + s_w v_,k + w0_,k sigma:Hess v - psi_,k sigma:Hess psi ] dA.
 
 The second line is what the sources fixed in space add (growth, densities, w0, psi: moving the
-defect does not move them): ``s_Phi``, ``s_w`` are the densities of the linear source terms
-``s_Phi Phi + s_w w`` of Pi. The first line's integrand vanishes where ``grad q = 0``: the
-defect's own core never enters it. Both lines carry the discretisation error of the fields;
-the part of the fixed sources' own field (the background) is removed by subtracting the same
-integral for the background state (the fixed sources alone), whose force is zero in the
-continuum. :mod:`fvk_dolfinx.analysis.annulus` chooses the annulus;
-:mod:`fvk_dolfinx.analysis.relaxation` moves the defects along these forces.
+defect does not move them; a Winkler foundation adds ``k/2 (w - f)^2`` to L and
+``q k (w - f) f_,k`` for its fixed substrate f, section 13): ``s_Phi``, ``s_w`` are the
+densities of the linear source terms ``s_Phi Phi + s_w w`` of Pi. The first line's integrand
+vanishes where ``grad q = 0``: the defect's own core never enters it. Both lines carry the
+discretisation error of the fields; the part of the fixed sources' own field (the background)
+is removed by subtracting the same integral for the background state (the fixed sources
+alone), whose force is zero in the continuum. :mod:`fvk_dolfinx.analysis.annulus` chooses
+the annulus; :mod:`fvk_dolfinx.analysis.relaxation` moves the defects along these forces.
 """
 
 from __future__ import annotations
@@ -72,6 +73,7 @@ __all__ = [
     "distance_to_boundary",
     "energy_momentum_integrand",
     "fixed_field_integrand",
+    "foundation_integrand",
     "point_defects",
 ]
 
@@ -152,6 +154,32 @@ def fixed_field_integrand(w, phi, q, w0=None, psi=None):
     return out
 
 
+def foundation_integrand(w, shape, stiffness, q, grad_q):
+    """The Winkler foundation's term of the force density (docs/derivations/forces.md,
+    section 13): its density ``k/2 (w - f)^2`` enters L (no gradient, so only ``L delta_kj``
+    in the tensor), and the substrate f is fixed in space, an explicit position dependence
+    ``d_k L = -k (w - f) f_,k``: ``-k/2 (w - f)^2 q_,k + q k (w - f) f_,k`` (UFL vector)."""
+    gap = w - shape
+    return -0.5 * stiffness * gap**2 * grad_q + q * stiffness * gap * ufl.grad(shape)
+
+
+def _foundation_forms(plate, q, grad_q, qdeg):
+    """The foundation's force integrands (a list of two UFL forms, x and y), or None.
+    Refused on an adhesion region: its edge would add a line term (the region is fixed too)."""
+    fnd = plate.foundation
+    if fnd is None:
+        return None
+    if fnd.region is not None:
+        raise NotImplementedError(
+            f"defect forces with a foundation on the region {fnd.region!r}: the region's edge "
+            "adds a term forces.py does not compute; use a foundation over the whole plate "
+            "(region=None)")
+    dx = plate.dx().reconstruct(metadata={"quadrature_degree": qdeg})
+    vec = foundation_integrand(plate.deflection, fnd.substrate(plate),
+                               plate.constant(fnd.stiffness), q, grad_q)
+    return [vec[k] * dx for k in range(2)]
+
+
 def _cutoff(x, centre, r1, r2):
     """The radial cut-off ``q = 1 - S((r - r1)/(r2 - r1))``, its gradient and Hessian.
 
@@ -204,6 +232,7 @@ class _ForceForms:
         w, phi = plate.deflection, plate.airy
         w0, psi = _fixed_fields(plate)
         self.fixed_fields = w0 is not None or psi is not None
+        self.substrate = plate.foundation is not None and not plate.foundation.flat
         flux = -energy_momentum_integrand(w, phi, plate.D, plate.E, plate.nu, grad_q, hess_q,
                                           w0=w0, psi=psi)
         fixed = fixed_field_integrand(w, phi, q, w0=w0, psi=psi)
@@ -211,13 +240,17 @@ class _ForceForms:
         # the plate's source measure (one subdomain_data per integral type) at degree qdeg
         dx = plate.dx().reconstruct(metadata={"quadrature_degree": qdeg})
         v = w if w0 is None else w - w0
+        found = _foundation_forms(plate, q, grad_q, qdeg)
         self.forms, self.flux = [], []
         for k in range(2):
             moved = ufl.as_vector([q * ufl.grad(v)[k], q * ufl.grad(phi)[k]])
             lin = _linear_source_integrals(plate, moved, qdeg)
-            own = list(((flux[k] + fixed[k]) * dx).integrals())
-            self.forms.append(fem.form(ufl.Form(own + lin)))
-            self.flux.append(fem.form(flux[k] * dx))
+            own = (flux[k] + fixed[k]) * dx
+            own_flux = flux[k] * dx
+            if found is not None:  # f = 0: only the flux part -k/2 w^2 q_,k remains
+                own, own_flux = own + found[k], own_flux + found[k]
+            self.forms.append(fem.form(ufl.Form(list(own.integrals()) + lin)))
+            self.flux.append(fem.form(own_flux))
         self.source_check = self._source_check(plate, x, qdeg)
         self.comm = plate.comm
         self.plate = weakref.proxy(plate)
@@ -299,11 +332,12 @@ def _site_force(state, site, r1, r2) -> np.ndarray:
     source reaches the annulus or the plate has w0 or psi."""
     plate = state.plate
     ff = _forms(plate)
-    if ff.fixed_fields:
+    if ff.fixed_fields or ff.substrate:
         raise NotImplementedError(
-            "defect forces with sites=: the plate has a reference shape w0 or a psi field "
-            "(screw dislocation, twist disclination), which fill the annulus and cannot move "
-            "with the site; measure the plate's point defects instead (sites=None)")
+            "defect forces with sites=: the plate has a reference shape w0, a psi field "
+            "(screw dislocation, twist disclination) or a curved substrate (foundation), which "
+            "fill the annulus and cannot move with the site; measure the plate's point defects "
+            "instead (sites=None)")
     ff.load(state, site, r1, r2)
     for ring, disc in ff.source_check or ():
         inside = global_sum(ff.comm, fem.assemble_scalar(disc))
@@ -344,7 +378,8 @@ def background_state(plate, lam: float | None = None, initial=None,
         ValueError: Newton fails from both starts.
     """
     kept = [d for d in plate.defects if not isinstance(d, POINT_DEFECTS)]
-    if not any(isinstance(d, FIXED_SOURCES) for d in kept):
+    substrate = plate.foundation is not None and not plate.foundation.flat
+    if not substrate and not any(isinstance(d, FIXED_SOURCES) for d in kept):
         return None
     lam = plate.lam if lam is None else float(lam)
     bg = FvKPlate(plate.geometry, plate.material, kept, edges=plate.edge_kinds, pins=plate.pins,
@@ -409,8 +444,9 @@ def defect_forces(state, radii: dict | tuple[float, float] | None = None,
 
     Every source of the plate counts: other defects, growth (stretching, bending),
     disclination and plastic densities, a reference shape w0, screw dislocations and twist
-    disclinations (through psi), fold lines (kept outside the annulus' disc), pins; the
-    sources fixed in space stay where they are as the defect moves.
+    disclinations (through psi), fold lines (kept outside the annulus' disc), pins, a Winkler
+    foundation and its substrate shape (over the whole plate); the sources fixed in space
+    stay where they are as the defect moves.
 
     Args:
         state: an equilibrium :class:`~fvk_dolfinx.state.FvKState`, flat or buckled.
