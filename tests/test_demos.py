@@ -142,3 +142,19 @@ def test_demo_substrate_wrinkling(mpi_tmp_path):
     assert all(b > a for a, b in zip(far, far[1:]))
     assert far[-1] > 5 * far[0]
     assert (out / "profiles.png").exists()
+
+
+@pytest.mark.slow
+def test_demo_bump_disclination(mpi_tmp_path):
+    """Disclinations on a bump held by a stiff foundation (h = 0.04, three relaxation steps,
+    ~1 min serial): the cone-forming one moves towards the top, the saddle-forming one away,
+    and Pi along each path follows the linear theory's V within 2% of its change (measured
+    at the demo's full run: 0.6% and 0.3%)."""
+    out = mpi_tmp_path / "bump"
+    s = run_demo("demo_bump_disclination", out, "--steps", "3")
+    cone, saddle = s["paths"]["cone"], s["paths"]["saddle"]
+    assert cone["distance_to_top"][-1] < cone["distance_to_top"][0] - 0.1
+    assert saddle["distance_to_top"][-1] > saddle["distance_to_top"][0] + 0.1
+    for p in (cone, saddle):
+        assert p["max_diff_to_potential"] < 0.02 * abs(p["potential_change"])
+    assert (out / "bump_disclination.png").exists()
