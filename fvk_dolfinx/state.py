@@ -4,6 +4,7 @@ the stability count, point values and profiles."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import ufl
@@ -19,7 +20,7 @@ from fvk_dolfinx.utils import (
     points_found,
 )
 
-__all__ = ["FvKState", "Profile", "evaluate"]
+__all__ = ["FvKState", "Profile", "SoftSpectrum", "evaluate"]
 
 
 def evaluate(f: fem.Function, points, boundary=None) -> np.ndarray:
@@ -99,6 +100,39 @@ class Profile:
     slopes: np.ndarray | None = None
 
 
+@dataclasses.dataclass(frozen=True)
+class SoftSpectrum:
+    """The eigenvalues nearest zero of a state's reduced Hessian, and how many of them are
+    near zero relative to the rest: a Goldstone (or near-Goldstone) mode, a direction in which
+    the energy is (nearly) flat, e.g. the rotation of a buckled shape about a defect at the
+    centre of a disc (docs/EQUILIBRIA.md, "Continuous symmetries").
+
+    Attributes:
+        eigenvalues: The eigenvalues mu of the reduced Hessian (Schur complement in w,
+            Euclidean dof metric) of smallest ``|mu|``, in that order.
+        soft: How many of them are near zero: the largest j with ``|mu_j| <= ratio *
+            |mu_(j+1)|`` (0 when no such gap among those computed).
+        ratio: The criterion's ratio (a gap of at least ``1/ratio`` in ``|mu|``).
+    """
+
+    eigenvalues: tuple
+    soft: int
+    ratio: float
+
+    @property
+    def gap(self) -> float:
+        """``|mu_soft| / |mu_next|`` of the last soft eigenvalue (nan when none is soft)."""
+        if not self.soft:
+            return math.nan
+        return abs(self.eigenvalues[self.soft - 1]) / abs(self.eigenvalues[self.soft])
+
+    def as_dict(self) -> dict:
+        """JSON-ready: ``count``, ``eigenvalues``, ``gap``, ``ratio`` and ``goldstone``."""
+        return {"count": self.soft, "goldstone": self.soft > 0,
+                "eigenvalues": [float(v) for v in self.eigenvalues],
+                "gap": None if not self.soft else self.gap, "ratio": self.ratio}
+
+
 class FvKState:
     """Deflection, Airy function and derived fields of one solution.
 
@@ -111,6 +145,8 @@ class FvKState:
             the first read).
         returned_to_start: True if it was solved from a perturbed start and Newton came back
             to the unperturbed start (the perturbation decayed; see ``FvKPlate.solve``).
+        spectrum: The :class:`SoftSpectrum` once an analysis computed it
+            (:func:`fvk_dolfinx.analysis.symmetry.soft_spectrum`), else None.
 
     Reading a state (energies, stability, summary, evaluate, profiles) never changes the
     plate's current state ``plate.u`` or strength ``plate.lam``.
@@ -121,6 +157,7 @@ class FvKState:
         self.plate, self.u, self.lam = plate, u, float(lam)
         self.iterations, self.residual = iterations, residual
         self.returned_to_start = False
+        self.spectrum: SoftSpectrum | None = None
         self._stability = stability  # computed at the first read when not known
 
     # --- fields ----------------------------------------------------------------------------
@@ -311,6 +348,8 @@ class FvKState:
         out.update(self.energies())
         # Dirac point defects: energies that grow like ln(1/h) (issue 16); false, or the reason
         out["energy_depends_on_mesh"] = energy_mesh_dependence(self.plate.defects) or False
+        if self.spectrum is not None:
+            out["soft_modes"] = self.spectrum.as_dict()
         for name in self.plate.geometry.curves:
             out[f"slope_jump[{name}]"] = self.slope_jump(name)
         return out

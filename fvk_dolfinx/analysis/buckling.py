@@ -32,6 +32,7 @@ same direction as a continuation start at the critical point.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Sequence
 
 from petsc4py import PETSc
@@ -50,6 +51,8 @@ __all__ = [
     "BucklingResult",
     "FlatStateError",
     "buckled_state",
+    "buckling_mode",
+    "buckling_modes",
     "critical_strength",
     "fix_mode_sign",
     "flat_state",
@@ -389,6 +392,113 @@ def critical_strength(
     strengths = -1.0 / np.asarray(theta)
     return BucklingResult(float(strengths[0]), modes[0], strengths, modes, airy,
                           np.asarray(theta))
+
+
+# ------------------------------------------------------------------------------------------------
+# The unstable (or softest) modes of a state
+# ------------------------------------------------------------------------------------------------
+
+
+class _SchurInverse:
+    """PETSc shell: ``y = (J^{-1})_ww x``, the inverse of the Schur complement of the Phi block
+    (one MUMPS factorisation of the full Hessian J, one solve per product)."""
+
+    def __init__(self, ksp: PETSc.KSP, J: PETSc.Mat, iset: PETSc.IS):
+        self.ksp, self.iset = ksp, iset
+        self.b, self.z = J.createVecRight(), J.createVecRight()
+
+    def mult(self, _mat, x, y):
+        self.b.set(0.0)
+        sub = self.b.getSubVector(self.iset)
+        x.copy(sub)
+        self.b.restoreSubVector(self.iset, sub)
+        self.ksp.solve(self.b, self.z)
+        sub = self.z.getSubVector(self.iset)
+        sub.copy(y)
+        self.z.restoreSubVector(self.iset, sub)
+
+    def free(self):
+        self.b.destroy()
+        self.z.destroy()
+
+
+def _schur_eps(plate, op: PETSc.Mat, nev: int, which: str):
+    from slepc4py import SLEPc  # optional heavy dependency: loaded when modes are asked for
+
+    eps = SLEPc.EPS().create(plate.comm)
+    eps.setOptionsPrefix(plate.options_prefix + "mode_")
+    eps.setOperators(op)
+    eps.setProblemType(SLEPc.EPS.ProblemType.HEP)
+    eps.setDimensions(nev=nev)
+    eps.setWhichEigenpairs(getattr(SLEPc.EPS.Which, which))
+    eps.setTolerances(tol=1e-8, max_it=500)
+    eps.setFromOptions()
+    return eps
+
+
+def buckling_modes(plate, state, nev: int | None = None, *,
+                   nearest_zero: bool = False) -> list[tuple[float, fem.Function]]:
+    """The unstable directions of ``state``: eigenpairs of the Schur complement
+    ``S = J_ww - J_wPhi J_PhiPhi^{-1} J_Phiw`` of the Hessian, lowest first (collective).
+
+    The Hessian is a saddle (negative definite in Phi); by inertia additivity its extra
+    negative eigenvalues (``state.stability``) are those of S, the Hessian of the energy
+    reduced to w. On the flat state ``J_wPhi = 0`` and S is the w-block. S is not formed:
+    SLEPc (Krylov-Schur) works on ``S^{-1} = (J^{-1})_ww``, one MUMPS factorisation of J, whose
+    most negative eigenvalues ``1/mu`` are S's negative eigenvalues ``mu`` (all of them when
+    ``nev`` is the stability count). For a stable state the softest modes (smallest
+    ``mu > 0``) are returned instead. With ``nearest_zero`` the ``nev`` eigenvalues of
+    smallest ``|mu|`` of either sign (the largest ``|1/mu|``): the soft spectrum that
+    :func:`~fvk_dolfinx.analysis.symmetry.soft_spectrum` reads.
+
+    Args:
+        plate: The :class:`~fvk_dolfinx.plate.FvKPlate`.
+        state: Its :class:`~fvk_dolfinx.state.FvKState`.
+        nev: How many eigenpairs (default: the number of unstable directions, at least 1).
+        nearest_zero: The eigenvalues nearest 0 instead (both signs).
+
+    Returns:
+        ``[(mu, w as a Function of the deflection space), ...]`` sorted by ``mu``.
+    """
+    k = state.stability
+    nev = max(k, 1) if nev is None else nev
+    J = plate.create_jacobian()
+    plate.jacobian(state.u.x.petsc_vec, state.lam, J)
+    V0, dofs = plate.V[0]
+    n0 = V0.dofmap.index_map.size_local
+    _, rows = owned_subspace_dofs(plate.W, V0, dofs)
+    iset = PETSc.IS().createGeneral(rows.astype(PETSc.IntType), comm=plate.comm)
+    ksp = plate.create_ksp(J, "mode_")  # the plate's MUMPS factorisation (LDL^T), solves only
+    ctx = _SchurInverse(ksp, J, iset)
+    n_global = iset.getSizes()[1]
+    op = PETSc.Mat().createPython(((n0, n_global), (n0, n_global)), ctx, comm=plate.comm)
+    op.setUp()
+    which = ("LARGEST_MAGNITUDE" if nearest_zero
+             else "SMALLEST_REAL" if k > 0 else "LARGEST_REAL")
+    eps = _schur_eps(plate, op, nev, which)
+    eps.solve()
+    out = []
+    x = op.createVecRight()
+    for i in range(min(eps.getConverged(), nev)):
+        theta = eps.getEigenpair(i, x).real
+        f = fem.Function(V0, name="mode")
+        f.x.array[:n0] = x.array_r
+        f.x.scatter_forward()
+        fix_mode_sign(plate, f)  # SLEPc's sign depends on the partition
+        out.append((1.0 / theta if theta != 0 else math.inf, f))
+    for obj in (x, eps, op, ksp, J, iset):
+        obj.destroy()
+    ctx.free()
+    return sorted(out, key=lambda p: p[0])
+
+
+def buckling_mode(plate, state) -> tuple[float, fem.Function]:
+    """The lowest eigenpair of the reduced Hessian (in w) at ``state`` (see
+    :func:`buckling_modes`); a negative eigenvalue means ``state`` is unstable along it."""
+    modes = buckling_modes(plate, state)
+    if not modes:
+        raise RuntimeError("SLEPc found no eigenpair of the reduced Hessian")
+    return modes[0]
 
 
 # ------------------------------------------------------------------------------------------------

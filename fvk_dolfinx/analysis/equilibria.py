@@ -30,7 +30,13 @@ from dolfinx import fem
 
 from fvk_dolfinx import defects as df
 from fvk_dolfinx import plotting
-from fvk_dolfinx.analysis.buckling import FlatStateError, critical_strength, fix_mode_sign
+from fvk_dolfinx.analysis.buckling import (
+    FlatStateError,
+    buckling_mode,
+    buckling_modes,
+    critical_strength,
+)
+from fvk_dolfinx.analysis.symmetry import OrbitKey, same_orbit, soft_spectrum, symmetry_centre
 from fvk_dolfinx.io import atomic_write
 from fvk_dolfinx.solvers.deflation import (
     Deflation,
@@ -61,106 +67,6 @@ __all__ = [
     "residual_scale",
     "typical_shapes",
 ]
-
-
-# --- the unstable modes of a state ----------------------------------------------------------
-
-
-class _SchurInverse:
-    """PETSc shell: ``y = (J^{-1})_ww x``, the inverse of the Schur complement of the Phi block
-    (one MUMPS factorisation of the full Hessian J, one solve per product)."""
-
-    def __init__(self, ksp: PETSc.KSP, J: PETSc.Mat, iset: PETSc.IS):
-        self.ksp, self.iset = ksp, iset
-        self.b, self.z = J.createVecRight(), J.createVecRight()
-
-    def mult(self, _mat, x, y):
-        self.b.set(0.0)
-        sub = self.b.getSubVector(self.iset)
-        x.copy(sub)
-        self.b.restoreSubVector(self.iset, sub)
-        self.ksp.solve(self.b, self.z)
-        sub = self.z.getSubVector(self.iset)
-        sub.copy(y)
-        self.z.restoreSubVector(self.iset, sub)
-
-    def free(self):
-        self.b.destroy()
-        self.z.destroy()
-
-
-def _schur_eps(plate, op: PETSc.Mat, nev: int, unstable: bool):
-    from slepc4py import SLEPc  # optional heavy dependency: loaded when modes are asked for
-
-    eps = SLEPc.EPS().create(plate.comm)
-    eps.setOptionsPrefix(plate.options_prefix + "mode_")
-    eps.setOperators(op)
-    eps.setProblemType(SLEPc.EPS.ProblemType.HEP)
-    eps.setDimensions(nev=nev)
-    eps.setWhichEigenpairs(SLEPc.EPS.Which.SMALLEST_REAL if unstable
-                           else SLEPc.EPS.Which.LARGEST_REAL)
-    eps.setTolerances(tol=1e-8, max_it=500)
-    eps.setFromOptions()
-    return eps
-
-
-def buckling_modes(plate, state, nev: int | None = None) -> list[tuple[float, fem.Function]]:
-    """The unstable directions of ``state``: eigenpairs of the Schur complement
-    ``S = J_ww - J_wPhi J_PhiPhi^{-1} J_Phiw`` of the Hessian, lowest first (collective).
-
-    The Hessian is a saddle (negative definite in Phi); by inertia additivity its extra
-    negative eigenvalues (``state.stability``) are those of S, the Hessian of the energy
-    reduced to w. On the flat state ``J_wPhi = 0`` and S is the w-block. S is not formed:
-    SLEPc (Krylov-Schur) works on ``S^{-1} = (J^{-1})_ww``, one MUMPS factorisation of J, whose
-    most negative eigenvalues ``1/mu`` are S's negative eigenvalues ``mu`` (all of them when
-    ``nev`` is the stability count). For a stable state the softest modes (smallest
-    ``mu > 0``) are returned instead.
-
-    Args:
-        plate: The :class:`~fvk_dolfinx.plate.FvKPlate`.
-        state: Its :class:`~fvk_dolfinx.state.FvKState`.
-        nev: How many eigenpairs (default: the number of unstable directions, at least 1).
-
-    Returns:
-        ``[(mu, w as a Function of the deflection space), ...]`` sorted by ``mu``.
-    """
-    k = state.stability
-    nev = max(k, 1) if nev is None else nev
-    J = plate.create_jacobian()
-    plate.jacobian(state.u.x.petsc_vec, state.lam, J)
-    V0, dofs = plate.V[0]
-    n0 = V0.dofmap.index_map.size_local
-    _, rows = owned_subspace_dofs(plate.W, V0, dofs)
-    iset = PETSc.IS().createGeneral(rows.astype(PETSc.IntType), comm=plate.comm)
-    ksp = plate.create_ksp(J, "mode_")  # the plate's MUMPS factorisation (LDL^T), solves only
-    ctx = _SchurInverse(ksp, J, iset)
-    n_global = iset.getSizes()[1]
-    op = PETSc.Mat().createPython(((n0, n_global), (n0, n_global)), ctx, comm=plate.comm)
-    op.setUp()
-    eps = _schur_eps(plate, op, nev, k > 0)
-    eps.solve()
-    out = []
-    x = op.createVecRight()
-    for i in range(min(eps.getConverged(), nev)):
-        theta = eps.getEigenpair(i, x).real
-        f = fem.Function(V0, name="mode")
-        f.x.array[:n0] = x.array_r
-        f.x.scatter_forward()
-        fix_mode_sign(plate, f)  # SLEPc's sign depends on the partition
-        out.append((1.0 / theta if theta != 0 else math.inf, f))
-    for obj in (x, eps, op, ksp, J, iset):
-        obj.destroy()
-    ctx.free()
-    return sorted(out, key=lambda p: p[0])
-
-
-def buckling_mode(plate, state) -> tuple[float, fem.Function]:
-    """The lowest eigenpair of the reduced Hessian (in w) at ``state`` (see
-    :func:`buckling_modes`); a negative eigenvalue means ``state`` is unstable along it."""
-    modes = buckling_modes(plate, state)
-    if not modes:
-        raise RuntimeError("SLEPc found no eigenpair of the reduced Hessian")
-    return modes[0]
 
 
 # --- starts: perturbations, shapes, amplitudes ----------------------------------------------
@@ -281,10 +187,15 @@ class Equilibrium:
         pi: The energy Pi.
         max_abs_w: max |w|.
         w_extreme: The value of w of largest magnitude, with its sign.
-        family: Symmetry family id (states mapped to each other by w -> -w or a mirror image).
+        family: Symmetry family id (states mapped to each other by w -> -w, a mirror image or
+            a continuous symmetry: see :func:`~fvk_dolfinx.analysis.symmetry.same_orbit`).
         iterations: Newton iterations of the solve that found it.
         residual: ||F|| at the state (the undeflated residual).
         order: Discovery order (the table is sorted by stability and Pi instead).
+        soft_modes: Near-zero eigenvalues of its reduced Hessian (a Goldstone mode:
+            :func:`~fvk_dolfinx.analysis.symmetry.soft_spectrum`; -1: not computed).
+        orbit: Its family is a continuous orbit (a member has a soft mode): the members are
+            one state in different orientations, their differences (Pi, stability) the mesh's.
     """
 
     state: Any
@@ -297,21 +208,27 @@ class Equilibrium:
     iterations: int = 0
     residual: float = float("nan")
     order: int = -1
+    soft_modes: int = -1
+    orbit: bool = False
 
     @classmethod
     def of(cls, state, how: str, iterations: int, residual: float) -> Equilibrium:
         """The equilibrium of a state found from ``how``."""
         plate = state.plate
         owned, _ = owned_subspace_dofs(plate.W, *plate.V[0])
+        soft = -1 if state.spectrum is None else state.spectrum.soft
         return cls(state, how, state.stability, state.energies()["pi"],
                    state.max_abs_deflection(), plate.signed_extreme(state.u.x.array[owned]),
-                   iterations=iterations, residual=residual)
+                   iterations=iterations, residual=residual, soft_modes=soft)
 
     def row(self, index: int) -> dict:
         return {"index": index, "order": self.order, "family": self.family,
                 "stability": self.stability, "pi": self.pi, "max_abs_w": self.max_abs_w,
-                "w_extreme": self.w_extreme,
-                "iterations": self.iterations, "residual": self.residual, "start": self.start}
+                "w_extreme": self.w_extreme, "soft_modes": self.soft_modes,
+                "soft_gap": (self.state.spectrum.gap if self.state.spectrum is not None
+                             else math.nan),
+                "orbit": self.orbit, "iterations": self.iterations, "residual": self.residual,
+                "start": self.start}
 
 
 @dataclasses.dataclass
@@ -367,7 +284,10 @@ class _Families:
     points are in the plate): two states are one family when they have the same stability
     count and Pi (relative 1e-7) and w of one, mapped, equals w of the other at sample points
     (relative 1e-3, after removing the best affine fit: with pins a mirror image differs from
-    the mirrored solution by a rigid motion)."""
+    the mirrored solution by a rigid motion). Then the continuous symmetries: a state with a
+    soft mode on the orbit of a member of a family
+    (:func:`~fvk_dolfinx.analysis.symmetry.same_orbit`, about
+    :func:`~fvk_dolfinx.analysis.symmetry.symmetry_centre`) joins it."""
 
     def __init__(self, plate, w_symmetric: bool, n: int = 9):
         lo, hi = bounding_box(plate.mesh)
@@ -385,6 +305,8 @@ class _Families:
         A = np.column_stack([np.ones(int(inside.sum())), self.images["id"]])
         self._proj = np.eye(len(A)) - A @ np.linalg.pinv(A) if len(A) else np.zeros((0, 0))
         self.samples: list[tuple] = []
+        self.plate, self.centre = plate, symmetry_centre(plate)
+        self.orbits: list[tuple[int, OrbitKey]] = []  # (family, key) of the soft states
 
     def key(self, state) -> dict:
         w = state.u.sub(0)
@@ -392,12 +314,21 @@ class _Families:
                 for k, p in self.images.items()}
 
     def assign(self, e: Equilibrium) -> int:
+        """The family of ``e`` (a new one if it matches none); collective."""
         k = self.key(e.state)
-        for fam, (other, ok) in enumerate(self.samples):
-            if self._same(e, k, other, ok):
-                return fam
-        self.samples.append((e, k))
-        return len(self.samples) - 1
+        fam = next((f for f, (other, ok) in enumerate(self.samples)
+                    if self._same(e, k, other, ok)), None)
+        if e.soft_modes > 0:
+            ok = OrbitKey.of(e.state, self.centre)
+            if fam is None:
+                signs = self.signs
+                fam = next((f for f, other in self.orbits
+                            if same_orbit(self.plate.comm, ok, other, signs)), None)
+            self.orbits.append((len(self.samples) if fam is None else fam, ok))
+        if fam is None:
+            self.samples.append((e, k))
+            fam = len(self.samples) - 1
+        return fam
 
     def _same(self, a, ka, b, kb) -> bool:
         if a.stability != b.stability:
@@ -441,17 +372,36 @@ class _Enumeration:
         self.out = EquilibriaResult([])
         self.done = False
         self.zero = fem.Function(plate.W)
-        self.pool: list = []  # (rung, source key, order, make, how)
+        self.pool: list = []  # (rung, source key, order, make, how, orbit family or None)
+        self.families = _Families(plate, self.symmetric)
+        self.closed: set[int] = set()  # orbit families a copy has joined
 
-    def record(self, r, how: str) -> None:
-        """Keep a solution (and its w -> -w mirror if that is one too); deflate them."""
+    def keep(self, e: Equilibrium) -> bool:
+        """Add ``e`` to the result with its family; True when it joined the orbit of a
+        family found before (a copy of a known state along a continuous symmetry)."""
+        found = self.out.found
+        e.order = len(found)
+        known = {f.family for f in found}
+        e.family = self.families.assign(e)
+        found.append(e)
+        return e.family in known and e.soft_modes > 0
+
+    def record(self, r, how: str) -> bool:
+        """Keep a solution (and its w -> -w mirror if that is one too); deflate them. True
+        when it is a copy of a known state along a continuous symmetry (see :meth:`keep`)."""
         plate, lam, found = self.plate, self.lam, self.out.found
         s = as_state(plate, r.x, lam, r.iterations, r.residual, r.stability)
+        soft_spectrum(plate, s)
         e = Equilibrium.of(s, how, r.iterations, r.residual)
-        found.append(e)
+        on_orbit = self.keep(e)
+        if on_orbit:
+            self.closed.add(e.family)
         self.deflation.add(r.x)
         self.log(f"#{len(found) - 1} from {how}: {e.stability} unstable, Pi = {e.pi:.8g}, "
-                 f"max|w| = {e.max_abs_w:.4g} ({r.iterations} iterations)")
+                 f"max|w| = {e.max_abs_w:.4g} ({r.iterations} iterations)"
+                 + (f"; {e.soft_modes} near-zero eigenvalue(s) (gap {s.spectrum.gap:.2e})"
+                    if e.soft_modes > 0 else "")
+                 + (f"; on the orbit of family {e.family}" if on_orbit else ""))
         if self.symmetric and e.max_abs_w > 0:
             m = _mirror_w(plate, s)  # (kept: its vector is used below)
             mx = m.x.petsc_vec
@@ -460,13 +410,16 @@ class _Enumeration:
             res = F.norm()
             if res <= max(10 * r.residual, 1e-6 * self.scale):  # the mirror is a solution too
                 ms = as_state(plate, mx, lam, 0, res, e.stability)
-                found.append(Equilibrium.of(ms, f"w -> -w of #{len(found) - 1}", 0, res))
+                ms.spectrum = s.spectrum  # the same under w -> -w
+                self.keep(Equilibrium.of(ms, f"w -> -w of #{e.order}", 0, res))
                 self.deflation.add(mx)
         if e.stability == 0 and self.opts.stop_at_stable:
             self.done = True
+        return on_orbit
 
     def attempt(self, u0, how: str) -> None:
-        """Deflated Newton from ``u0``, again (``repeat`` times) after each success."""
+        """Deflated Newton from ``u0``, again (``repeat`` times) after each success that is not
+        a copy of a known state along a continuous symmetry (more would be more copies)."""
         out, tries = self.out, 1 + self.opts.repeat
         while tries and not self.done and out.newton_solves < self.opts.max_solves:
             tries -= 1
@@ -479,11 +432,20 @@ class _Enumeration:
                 self.log(f"from {how}: no new solution ({r.reason}, |F| = {r.residual:.2e})")
                 r.x.destroy()
                 return
-            self.record(r, how)
+            if self.record(r, how):
+                return
+
+    def copy(self, e: Equilibrium) -> bool:
+        """Whether ``e`` is a soft state whose family has an earlier member (the orbit is
+        already being explored from that one: no descent from its copies)."""
+        return e.soft_modes > 0 and any(f.family == e.family and f.order < e.order
+                                        for f in self.out.found)
 
     def add(self, tasks, key) -> None:
-        for rung, make, how in tasks:
-            self.pool.append((rung, key, len(self.pool), make, how))
+        """Queue ``(rung, make, how[, orbit family])`` tasks; the family tags a start along a
+        soft mode of an orbit's member, dropped once the orbit is closed."""
+        for rung, make, how, *tag in tasks:
+            self.pool.append((rung, key, len(self.pool), make, how, tag[0] if tag else None))
 
     def mode_tasks(self, e: Equilibrium) -> list:
         """[(rung, make, how)]: perturbations of an unstable state along its unstable modes.
@@ -492,7 +454,8 @@ class _Enumeration:
         pencil (:func:`~fvk_dolfinx.analysis.buckling.critical_strength`) come first, each at the
         pitchfork estimate ``10 sqrt(D/E) sqrt(lam/lam_c - 1)`` of its critical strength
         (measured on edge1: 0.13 for max|w| = 0.1306), then twice and half that; then the
-        unstable modes of the reduced Hessian (:func:`buckling_modes`) at the amplitudes.
+        unstable modes of the reduced Hessian (:func:`buckling_modes`) at the amplitudes; a
+        start along a soft mode (a Goldstone mode: around the orbit) is tagged with the family.
         """
         plate, opts = self.plate, self.opts
         label = f"#{self.out.found.index(e)}"
@@ -502,11 +465,14 @@ class _Enumeration:
         if e.max_abs_w == 0.0 and opts.pitchfork:
             tasks += _pitchfork_tasks(plate, e, self.lam, n, signs, label)
         ms = [m for m in buckling_modes(plate, e.state, nev=n) if m[0] < 0]
+        spec = e.state.spectrum
+        soft = spec.eigenvalues[:spec.soft] if spec is not None else ()
         for rung, a in enumerate(opts.amplitudes or default_amplitudes(plate, e.state)):
-            for i, (_mu, shape) in enumerate(ms):
+            for i, (mu, shape) in enumerate(ms):
+                tag = e.family if any(abs(mu - v) <= 1e-6 * abs(v) for v in soft) else None
                 for sign in signs:
                     tasks.append((rung, lambda e=e, shape=shape, b=sign * a: perturbed(
-                        plate, e.state, shape, b), f"{label} {sign * a:+.3g} x mode {i}"))
+                        plate, e.state, shape, b), f"{label} {sign * a:+.3g} x mode {i}", tag))
         return tasks
 
     def shape_tasks(self) -> list:
@@ -546,13 +512,17 @@ class _Enumeration:
             if self.opts.descend:
                 for e in list(found):
                     if id(e) not in seen and e.stability > 0 and e.max_abs_w > 0 \
-                            and not e.start.startswith("w -> -w"):
+                            and not e.start.startswith("w -> -w") and not self.copy(e):
                         seen.add(id(e))
                         self.add(self.mode_tasks(e), (e.stability, e.pi, 2))
             if not self.pool:
                 break
             self.pool.sort(key=lambda q: q[:3])
-            _, _, _, make, how = self.pool.pop(0)
+            _, _, _, make, how, tag = self.pool.pop(0)
+            if tag in self.closed:
+                self.log(f"from {how}: skipped (along the soft mode of the orbit of family "
+                         f"{tag}, found already)")
+                continue
             self.attempt(make(), how)
 
 
@@ -622,9 +592,9 @@ def equilibria(plate, *, starts: Sequence[str] = ("flat", "modes", "shapes"),
         plate.u.x.array[:] = saved_u
         plate.lam = saved_lam
     out = run.out
-    fam = _Families(plate, run.symmetric)
-    for i, e in enumerate(out.found):
-        e.family, e.order = fam.assign(e), i
+    orbits = {e.family for e in out.found if e.soft_modes > 0}
+    for e in out.found:
+        e.orbit = e.family in orbits
     out.found.sort(key=lambda e: (e.stability, e.pi))
     return out
 
