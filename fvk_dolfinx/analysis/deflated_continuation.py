@@ -18,13 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from fvk_dolfinx.analysis.equilibria import (
-    as_state,
-    buckling_modes,
-    equilibria,
-    is_w_symmetric,
-    perturbed,
-)
+from fvk_dolfinx.analysis.buckling import buckling_modes
+from fvk_dolfinx.analysis.equilibria import as_state, equilibria, is_w_symmetric, perturbed
+from fvk_dolfinx.analysis.symmetry import OrbitKey, same_orbit, symmetry_centre
 from fvk_dolfinx.continuation import (
     Continuation,
     ContinuationError,
@@ -49,7 +45,10 @@ class Branch:
     """A branch of a deflated continuation: id, where it was found (``born``: the strength;
     ``how``), its points (:class:`~fvk_dolfinx.continuation.PathPoint`, for the diagram), its
     last state ``x`` at ``lam`` and whether it is still continued (``active``; a branch ends
-    at a fold, a failed continuation, or on meeting another branch)."""
+    at a fold, a failed continuation, or on meeting another branch). ``soft_modes``: the
+    near-zero eigenvalues of the reduced Hessian where it was found (a Goldstone mode: the
+    branch stands for a continuous orbit of states, whose copies are not made branches;
+    -1: not computed); ``copies``: how many such copies deflation found and dropped."""
 
     id: int
     born: float
@@ -59,6 +58,9 @@ class Branch:
     lam: float = math.nan
     active: bool = True
     end: str = ""
+    soft_modes: int = -1
+    copies: int = 0
+    key: Any = dataclasses.field(default=None, repr=False)  # (lam, OrbitKey) cache
 
 
 @dataclasses.dataclass
@@ -112,7 +114,7 @@ class DeflatedContinuationOptions:
     functional: str | None = None
 
 
-_COLUMNS = ("step", "lam", "branch", "kind", "stability", "newton_its")
+_COLUMNS = ("step", "lam", "branch", "kind", "stability", "newton_its", "soft_modes")
 
 
 class _Table:
@@ -127,7 +129,7 @@ class _Table:
         on_root(self.comm, lambda: self.path.unlink(missing_ok=True))
         self.rows, self.header = 0, None
 
-    def row(self, step, branch, p, names, kind=None):
+    def row(self, step, branch, p, names, kind=None, soft=None):
         def append():
             new = self.header is None
             if new:
@@ -137,7 +139,8 @@ class _Table:
                 if new and self.rows == 0:
                     w.writerow(self.header)
                 w.writerow([step, repr(float(p.lam)), branch, kind or p.kind,
-                            "" if p.stability is None else p.stability, p.newton_its]
+                            "" if p.stability is None else p.stability, p.newton_its,
+                            "" if soft is None or soft < 0 else soft]
                            + [repr(float(p.functionals[n])) for n in names])
 
         on_root(self.comm, append)
@@ -196,6 +199,7 @@ class _Run:
         self.table = _Table(self.comm, self.csv_path)
         self.branches: list[Branch] = []
         self.names: list[str] = []
+        self.centre = symmetry_centre(problem) if self.is_plate else None
 
     def point(self, kind, lam, x, stability, its=0, step=0) -> PathPoint:
         f = self.problem.functionals(x, lam)
@@ -203,14 +207,40 @@ class _Run:
         return PathPoint(step=step, kind=kind, lam=lam, ds=0.0, newton_its=its,
                          stability=stability, arclength=0.0, functionals=f)
 
-    def add_branch(self, x, lam, how, stability, its, k, kind) -> Branch:
+    def add_branch(self, x, lam, how, stability, its, k, kind, key=None) -> Branch:
         b = Branch(len(self.branches), lam, how, [], x, lam)
+        if key is not None:
+            b.key, b.soft_modes = (lam, key), key.spectrum.soft
         self.branches.append(b)
         p = self.point(kind, lam, x, stability, its, k)
         b.points.append(p)
-        self.table.row(k, b.id, p, self.names)
-        self.log(f"lam = {lam:.6g}: branch {b.id} {kind} ({how}), {stability} unstable")
+        self.table.row(k, b.id, p, self.names, soft=b.soft_modes)
+        self.log(f"lam = {lam:.6g}: branch {b.id} {kind} ({how}), {stability} unstable"
+                 + (f", {b.soft_modes} near-zero eigenvalue(s): stands for its orbit"
+                    if b.soft_modes > 0 else ""))
         return b
+
+    def orbit_key(self, x, lam, stability) -> OrbitKey | None:
+        """The orbit key of a plate's state (None for another problem). Collective."""
+        if not self.is_plate:
+            return None
+        return OrbitKey.of(as_state(self.problem, x, lam, stability=stability), self.centre)
+
+    def orbit_branch(self, key: OrbitKey | None, lam) -> Branch | None:
+        """The active branch at ``lam`` whose orbit the state of ``key`` lies on, if any: a
+        copy of it along a continuous symmetry
+        (:func:`~fvk_dolfinx.analysis.symmetry.same_orbit`). Collective."""
+        if key is None or not key.spectrum.soft:
+            return None
+        signs = (1.0, -1.0) if self.mirror is not None else (1.0,)
+        for b in self.branches:
+            if not (b.active and b.lam == lam and b.x is not None):
+                continue
+            if b.key is None or b.key[0] != lam:
+                b.key = (lam, self.orbit_key(b.x, lam, b.points[-1].stability))
+            if same_orbit(self.comm, key, b.key[1], signs):
+                return b
+        return None
 
     def discover(self, starts, lam, k) -> None:
         """New solutions at lam from the given start vectors, deflating every known one."""
@@ -228,11 +258,19 @@ class _Run:
                     if not r.converged:
                         r.x.destroy()
                         break
-                    self.add_branch(r.x, lam, f"deflation from {label}", r.stability,
-                                    r.iterations, k, "found")
+                    key = self.orbit_key(r.x, lam, r.stability)
+                    b = self.orbit_branch(key, lam)
                     d.add(r.x)
-                    if self.mirror is not None:
-                        self.add_mirror(r.x, lam, k, d)
+                    if b is not None:  # a copy: deflated, no branch, no more from this start
+                        b.copies += 1
+                        self.log(f"lam = {lam:.6g}: deflation from {label} found a copy of "
+                                 f"branch {b.id} along its orbit ({r.stability} unstable); "
+                                 "not a new branch")
+                        break
+                    self.add_branch(r.x, lam, f"deflation from {label}", r.stability,
+                                    r.iterations, k, "found", key)
+                    if self.mirror is not None and not (key and key.spectrum.soft):
+                        self.add_mirror(r.x, lam, k, d)  # (a soft state's is on its orbit)
         finally:
             d.known_destroy()  # (the norm is shared: not destroyed with d)
 
@@ -256,10 +294,18 @@ class _Run:
                            for i, g in enumerate(self.opts.initial)], lam0, 0)
         elif self.is_plate:
             res = equilibria(problem, lam=lam0, starts=("flat", "modes"), log=self.log)
-            for e in res.found:
+            orbits: dict[int, int] = {}  # family -> branch (one per continuous orbit)
+            for e in res.found:  # (stable first, then by Pi: an orbit's lowest member)
+                if e.orbit and e.family in orbits:
+                    self.branches[orbits[e.family]].copies += 1
+                    continue
                 x = problem.create_state()
                 e.state.u.x.petsc_vec.copy(x)
-                self.add_branch(x, lam0, e.start, e.stability, e.iterations, 0, "start")
+                key = OrbitKey.of(e.state, self.centre) if e.soft_modes > 0 else None
+                b = self.add_branch(x, lam0, e.start, e.stability, e.iterations, 0, "start", key)
+                b.soft_modes = e.soft_modes
+                if e.orbit:
+                    orbits[e.family] = b.id
         else:
             raise ValueError("give initial guesses for a problem that is not a plate")
         self.commit(0)
@@ -329,7 +375,8 @@ class _Run:
         data = {"step": k, "lams": self.lams, "rows": self.table.rows, "ranks": self.comm.size,
                 "header": self.table.header,
                 "branches": [{"id": b.id, "born": b.born, "how": b.how, "lam": b.lam,
-                              "active": b.active, "end": b.end, "state": files.get(b.id)}
+                              "active": b.active, "end": b.end, "state": files.get(b.id),
+                              "soft_modes": b.soft_modes, "copies": b.copies}
                              for b in self.branches]}
 
         def write(tmp):
@@ -479,14 +526,14 @@ def _restore(problem, ck_path, out, branches, table, names, lams) -> int:
     names[:] = table.header[len(_COLUMNS):]
     for info in data["branches"]:
         b = Branch(info["id"], info["born"], info["how"], [], None, info["lam"], info["active"],
-                   info["end"])
+                   info["end"], info.get("soft_modes", -1), info.get("copies", 0))
         if info["state"] is not None:
             b.x, _ = problem.read_state(str(out / info["state"]))
         branches.append(b)
     for r in rows:
-        step, lam, bid, kind, stab, its = r[:6]
+        step, lam, bid, kind, stab, its = r[:6]  # (then soft_modes, the functionals)
         branches[int(bid)].points.append(PathPoint(
             step=int(step), kind=kind if kind in ("fold", "bifurcation") else "regular",
             lam=float(lam), ds=0.0, newton_its=int(its), stability=int(stab) if stab else None,
-            arclength=0.0, functionals={n: float(v) for n, v in zip(names, r[6:])}))
+            arclength=0.0, functionals={n: float(v) for n, v in zip(names, r[len(_COLUMNS):])}))
     return int(data["step"])

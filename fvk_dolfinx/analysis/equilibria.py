@@ -226,7 +226,7 @@ class Equilibrium:
                 "stability": self.stability, "pi": self.pi, "max_abs_w": self.max_abs_w,
                 "w_extreme": self.w_extreme, "soft_modes": self.soft_modes,
                 "soft_gap": (self.state.spectrum.gap if self.state.spectrum is not None
-                             else math.nan),
+                             and self.soft_modes > 0 else None),
                 "orbit": self.orbit, "iterations": self.iterations, "residual": self.residual,
                 "start": self.start}
 

@@ -3,7 +3,8 @@
 :func:`state_summary` extends :meth:`fvk_dolfinx.state.FvKState.summary` (energies, max|w|,
 stability) by the values at the named points, the slope jumps across the named curves, local
 means of the Gaussian curvature, the spread and curvature of w per region, and the stresses'
-largest and RMS values.
+largest and RMS values, and the soft spectrum (near-zero eigenvalues of the reduced Hessian: a
+Goldstone mode, :func:`~fvk_dolfinx.analysis.symmetry.soft_spectrum`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import ufl
 from dolfinx import fem
 
 from fvk_dolfinx import energy
+from fvk_dolfinx.analysis.symmetry import soft_spectrum
 from fvk_dolfinx.io import derived_fields
 from fvk_dolfinx.utils import global_max, global_sum, owned_subspace_dofs
 
@@ -91,7 +93,7 @@ def _stress_numbers(state) -> dict[str, dict]:
     return out
 
 
-def state_summary(state, probe_radius: float = 0.25) -> dict:
+def state_summary(state, probe_radius: float = 0.25, soft_modes: bool = True) -> dict:
     """Numbers of a state: everything of ``state.summary()`` plus what the paper's claims are
     checked on (collective).
 
@@ -103,9 +105,16 @@ def state_summary(state, probe_radius: float = 0.25) -> dict:
     ``gaussian_curvature_near`` (point name -> mean of det(Hess w) over the disc of radius
     ``probe_radius`` about it), ``w_spread`` (region -> RMS deviation of w from its mean
     there), ``curvature_rms`` (region -> RMS of |Hess w| over its cells; folds on facets do not
-    count), ``max_abs_sigma`` and ``rms_sigma`` (per stress component).
+    count), ``max_abs_sigma`` and ``rms_sigma`` (per stress component), and with
+    ``soft_modes`` (computed unless the state has it) ``soft_modes``: ``count`` of near-zero
+    eigenvalues of the reduced Hessian, ``goldstone`` (count > 0: the state is one of a
+    continuous family, e.g. any rotation of it; its orientation is the mesh's), the
+    ``eigenvalues`` nearest 0, their ``gap`` and the criterion's ``ratio``
+    (:class:`~fvk_dolfinx.state.SoftSpectrum`).
     """
     plate = state.plate
+    if soft_modes and state.spectrum is None:
+        soft_spectrum(plate, state)
     base = state.summary()
     out: dict[str, Any] = {
         "max_abs_w": base["max_abs_w"],
@@ -117,6 +126,8 @@ def state_summary(state, probe_radius: float = 0.25) -> dict:
         "lam": base["lam"],
         "slope_jumps": {c: state.slope_jump(c) for c in plate.geometry.curves},
     }
+    if "soft_modes" in base:
+        out["soft_modes"] = base["soft_modes"]
     out.update(_point_numbers(state, probe_radius))
     out.update(_region_numbers(state))
     out.update(_stress_numbers(state))

@@ -37,12 +37,12 @@ __all__ = [
     "symmetry_centre",
 ]
 
-# A soft eigenvalue is at least 100 times smaller in magnitude than the next one. Measured on
-# the saddle disclination at the centre of a pinned disc: 2.1e-5 / 0.13 (h = 0.2) and
-# 7.5e-7 / 2.2e-2 (the issue's mesh), while the softest of edge1's equilibria (b = 0.025,
-# a discrete symmetry only) and of the same disc with the defect off the centre are no
-# smaller than 1/20 of the next (docs/EQUILIBRIA.md).
-GOLDSTONE_RATIO = 1e-2
+# A soft eigenvalue is at least 1000 times smaller in magnitude than the next one. Measured
+# (docs/EQUILIBRIA.md, "Continuous symmetries"): the saddle disclination at the centre of a
+# pinned disc, 1.6e-4 (h = 0.2), 4.8e-6 (h = 0.1), 1.5e-7 (h = 0.3); off the centre by 0.3,
+# 2.3e-4 (still a near-rotation about the defect: its soft mode is the rotation to 0.998);
+# by 0.6, 6e-3; edge1's equilibria (b = 0.025, h = 0.3), 3e-2 and more.
+GOLDSTONE_RATIO = 1e-3
 # Two copies of one orbit on a mesh that breaks the symmetry: their invariants agree to
 # 6e-4 (h = 0.2); the next-closest distinct states of that disc differ by 3e-2 ... 5e-2.
 INVARIANT_RTOL = 1e-2

@@ -236,6 +236,12 @@ def _judge(case: Case, state, log) -> dict:
     advice = None if stable else _unstable_advice(case, numbers["stability"])
     if advice:
         log("warning: " + advice)
+    soft = numbers.get("soft_modes")
+    if soft and soft["goldstone"]:  # a Goldstone mode (analysis.symmetry.soft_spectrum)
+        log(f"note: {soft['count']} near-zero eigenvalue(s) of the reduced Hessian "
+            f"({soft['eigenvalues'][0]:.3g}, {soft['gap']:.2g} of the next): the state is one of "
+            "a continuous family of equilibria (e.g. its rotations about the centre); the "
+            "orientation found is set by the mesh (\"soft_modes\" in the JSON)")
     if not shallow:
         log(f"warning: max|w| = {numbers['max_abs_w']:.4g} is more than {SHALLOW_LIMIT:g} x the "
             f"plate's diameter {size:.4g}: far outside the shallow-shell (small-slope) "
