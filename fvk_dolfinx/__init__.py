@@ -8,6 +8,7 @@ from fvk_dolfinx.analysis.deflated_continuation import deflated_continuation
 from fvk_dolfinx.analysis.forces import defect_forces
 from fvk_dolfinx.analysis.relaxation import relax_defects
 from fvk_dolfinx.analysis.search import find_stable_state
+from fvk_dolfinx.analysis.symmetry import soft_spectrum
 from fvk_dolfinx.defects import (
     BendingGrowth,
     DisclinationDensity,
@@ -38,7 +39,7 @@ from fvk_dolfinx.geometry import (
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate, SolveWarning
 from fvk_dolfinx.solvers.newton import NewtonError
-from fvk_dolfinx.state import FvKState, Profile
+from fvk_dolfinx.state import FvKState, Profile, SoftSpectrum
 
 try:
     __version__ = version("fvk_dolfinx")
@@ -64,6 +65,7 @@ __all__ = [
     "ReferenceShape",
     "ScrewDislocation",
     "Segment",
+    "SoftSpectrum",
     "SolveWarning",
     "StretchingGrowth",
     "TwistDisclination",
@@ -81,4 +83,5 @@ __all__ = [
     "rectangle",
     "refine_geometry",
     "relax_defects",
+    "soft_spectrum",
 ]

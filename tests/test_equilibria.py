@@ -224,7 +224,7 @@ def test_deflated_continuation_finds_the_isola_and_resumes(mpi_tmp_path):
     assert [b.born for b in isola] == pytest.approx([0.7, 0.7])
     if comm.rank == 0:
         rows = res.csv_path.read_text().splitlines()
-        assert rows[0].startswith("step,lam,branch,kind,stability,newton_its,u_mean")
+        assert rows[0].startswith("step,lam,branch,kind,stability,newton_its,soft_modes,u_mean")
         assert res.png_path.exists()
 
 
@@ -281,7 +281,8 @@ def test_edge1_case_file_runs_to_the_stable_state(mpi_tmp_path):
 
 def test_equilibria_of_edge1(mpi_tmp_path):
     """The set at h = 0.3 (8 Newton solves): pairs w, -w of one family, the flat state alone
-    in its own, every state a genuine solution; the table as CSV and the contact sheet."""
+    in its own, every state a genuine solution, none with a near-zero eigenvalue (issue 25
+    item 4); the table as CSV and the contact sheet."""
     plate = edge1_plate(0.3)
     lam, u0 = plate.lam, plate.u.x.array.copy()
     res = eq.equilibria(plate, max_solves=8)
@@ -291,6 +292,9 @@ def test_equilibria_of_edge1(mpi_tmp_path):
     for e in res.found:
         assert e.residual < 1e-8 * scale
     fams = res.families()
+    assert len(fams) == 3  # the flat state, two pairs w, -w (the families stay as they were)
+    for e in res.found:  # no continuous symmetry: the softest eigenvalue is >= 3e-2 of the
+        assert e.soft_modes == 0 and not e.orbit  # next (measured), no Goldstone flag
     for members in fams.values():
         if members[0].max_abs_w == 0.0:
             assert len(members) == 1

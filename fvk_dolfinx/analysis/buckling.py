@@ -24,6 +24,9 @@ in parallel, or dense LAPACK (`method="dense"`, small meshes, a check).
 The number of critical strengths in (0, lam) is the number of unstable directions of the flat
 state at lam; :func:`critical_strength` and ``plate.stability`` are independent routes to it.
 
+:func:`buckling_modes` gives the unstable (or softest, or nearest-zero) eigenpairs of the
+reduced Hessian of any state.
+
 :func:`buckled_state` starts Newton from the flat state plus a multiple of a buckling mode
 (both signs), which lands on the pitchfork's buckled branches; :func:`mode_start` gives the
 same direction as a continuation start at the critical point.

@@ -414,10 +414,16 @@ def deflated_continuation(problem, lams: Sequence[float], output_dir, name: str 
        branch (with its ``mirror`` image, if any). This finds branches that are not connected
        to the known ones (isolas, the far ends of folds).
 
+    A continuous symmetry (a Goldstone mode: :func:`~fvk_dolfinx.analysis.symmetry.same_orbit`)
+    gives a circle of solutions: one branch stands for it; a solution deflation finds on the
+    orbit of an active branch (a rotated copy) is deflated but not made a branch, and no more
+    solves start from where it was found (``Branch.copies`` counts them).
+
     Files in ``output_dir``: ``NAME.csv`` (one row per branch point: step, lam, branch, kind =
-    start | path | found | fold | bifurcation | end, stability, Newton iterations and the
-    problem's functionals), ``NAME.png`` (the diagram, engine style: stable solid, unstable
-    dashed), ``NAME_checkpoint.json`` with ``NAME_branch_ID.dat`` (the last state of each
+    start | path | found | fold | bifurcation | end, stability, Newton iterations, soft_modes
+    (near-zero eigenvalues where a branch is found) and the problem's functionals),
+    ``NAME.png`` (the diagram, engine style: stable solid, unstable dashed),
+    ``NAME_checkpoint.json`` with ``NAME_branch_ID.dat`` (the last state of each
     branch), committed after each step; ``NAME_pathID.*`` are the engine's files of the last
     segment. ``resume=True`` restarts after the last committed step (same number of ranks;
     ``lams`` may extend the earlier run's, whose steps so far must be the same).
