@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from petsc4py import PETSc
+
 import numpy as np
 import ufl
 from dolfinx import fem
@@ -113,8 +115,12 @@ def state_summary(state, probe_radius: float = 0.25, soft_modes: bool = True) ->
     (:class:`~fvk_dolfinx.state.SoftSpectrum`).
     """
     plate = state.plate
+    failed = None
     if soft_modes and state.spectrum is None:
-        soft_spectrum(plate, state)
+        try:
+            soft_spectrum(plate, state)
+        except (RuntimeError, PETSc.Error) as e:  # raised on every rank alike
+            failed = f"not computed: {e}"
     base = state.summary()
     out: dict[str, Any] = {
         "max_abs_w": base["max_abs_w"],
@@ -126,8 +132,8 @@ def state_summary(state, probe_radius: float = 0.25, soft_modes: bool = True) ->
         "lam": base["lam"],
         "slope_jumps": {c: state.slope_jump(c) for c in plate.geometry.curves},
     }
-    if "soft_modes" in base:
-        out["soft_modes"] = base["soft_modes"]
+    if "soft_modes" in base or failed:
+        out["soft_modes"] = base.get("soft_modes", failed)
     out.update(_point_numbers(state, probe_radius))
     out.update(_region_numbers(state))
     out.update(_stress_numbers(state))

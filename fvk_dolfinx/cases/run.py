@@ -237,7 +237,7 @@ def _judge(case: Case, state, log) -> dict:
     if advice:
         log("warning: " + advice)
     soft = numbers.get("soft_modes")
-    if soft and soft["goldstone"]:  # a Goldstone mode (analysis.symmetry.soft_spectrum)
+    if isinstance(soft, dict) and soft["goldstone"]:  # analysis.symmetry.soft_spectrum
         log(f"note: {soft['count']} near-zero eigenvalue(s) of the reduced Hessian "
             f"({soft['eigenvalues'][0]:.3g}, {soft['gap']:.2g} of the next): the state is one of "
             "a continuous family of equilibria (e.g. its rotations about the centre); the "
