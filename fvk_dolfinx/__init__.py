@@ -13,6 +13,7 @@ from fvk_dolfinx.analysis.geometric_potential import (
 )
 from fvk_dolfinx.analysis.relaxation import relax_defects
 from fvk_dolfinx.analysis.search import find_stable_state
+from fvk_dolfinx.analysis.symmetry import soft_spectrum
 from fvk_dolfinx.defects import (
     BendingGrowth,
     DisclinationDensity,
@@ -48,7 +49,7 @@ from fvk_dolfinx.loads import MembraneLoad
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate, SolveWarning
 from fvk_dolfinx.solvers.newton import NewtonError
-from fvk_dolfinx.state import FvKState, Profile
+from fvk_dolfinx.state import FvKState, Profile, SoftSpectrum
 
 try:
     __version__ = version("fvk_dolfinx")
@@ -78,6 +79,7 @@ __all__ = [
     "ReferenceShape",
     "ScrewDislocation",
     "Segment",
+    "SoftSpectrum",
     "SolveWarning",
     "StretchingGrowth",
     "TwistDisclination",
@@ -99,4 +101,5 @@ __all__ = [
     "rectangle",
     "refine_geometry",
     "relax_defects",
+    "soft_spectrum",
 ]
