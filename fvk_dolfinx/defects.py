@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import warnings
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from mpi4py import MPI
@@ -218,6 +218,9 @@ class _CoredPoint(Defect):
         if rc is not None and not (isinstance(rc, int | float) and math.isfinite(rc) and rc > 0):
             raise ValueError(f"{owner}: core_radius = {rc!r} is not allowed; it must be a "
                              "number > 0 (or None for a Dirac)")
+        if self.name is not None and not isinstance(self.name, str):
+            raise ValueError(f"{owner}: name = {self.name!r} is not allowed; it must be a "
+                             "string (or None)")
         object.__setattr__(self, "_links", [])  # (weakref to a plate, site Constant or None)
 
     def __setattr__(self, name, value):
@@ -314,6 +317,7 @@ class WedgeDisclination(_CoredPoint):
             paper's ``s``).
         core_radius: None for a Dirac, or the radius r_c [l] of a Gaussian core (resolve it:
             cells near the site of at most r_c / CORE_CELLS_PER_RADIUS).
+        name: an optional label (ensembles name their members; results carry it).
 
     Example::
 
@@ -323,6 +327,7 @@ class WedgeDisclination(_CoredPoint):
     site: Any
     angle: float
     core_radius: float | None = None
+    name: str | None = field(default=None, compare=False)  # how results address it
 
     def __post_init__(self):
         _finite("angle", self.angle, "WedgeDisclination")
@@ -387,6 +392,7 @@ class EdgeDislocation(_CoredPoint):
         site: A point name of the geometry (a mesh vertex) or ``(x, y)`` [l].
         burgers: The Burgers vector ``(b1, b2) = b m`` [l], in the plane of the sheet.
         core_radius: None for a Dirac, or the radius r_c [l] of a Gaussian core.
+        name: an optional label (ensembles name their members; results carry it).
 
     Example::
 
@@ -396,6 +402,7 @@ class EdgeDislocation(_CoredPoint):
     site: Any
     burgers: tuple[float, float]
     core_radius: float | None = None
+    name: str | None = field(default=None, compare=False)  # how results address it
 
     def __post_init__(self):
         object.__setattr__(self, "burgers", _vector("burgers", self.burgers, "EdgeDislocation"))

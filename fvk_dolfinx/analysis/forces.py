@@ -431,7 +431,8 @@ def defect_forces(state, radii: dict | tuple[float, float] | None = None,
     Returns:
         One dict per defect: ``index`` (in plate.defects, or in ``sites``), ``kind``,
         ``site``, ``force`` ``[F_x, F_y]``, ``radii`` ``[r1, r2]``, ``cells_across``,
-        ``annulus`` ("default", "widest" near an obstacle, or "given"), and for an edge
+        ``annulus`` ("default", "widest" near an obstacle, or "given"), ``name`` (the
+        defect's, or None), and for an edge
         dislocation ``glide`` (the component along its Burgers vector) and ``climb`` (along
         ``e3 x m``).
 
@@ -462,7 +463,7 @@ def defect_forces(state, radii: dict | tuple[float, float] | None = None,
         item = {"index": index, "kind": type(defect).__name__ if defect is not None else "site",
                 "site": [float(site[0]), float(site[1])], "force": [float(F[0]), float(F[1])],
                 "radii": [a.r1, a.r2], "cells_across": float(a.cells_across),
-                "annulus": a.mode}
+                "annulus": a.mode, "name": getattr(defect, "name", None)}
         if isinstance(defect, sources.EdgeDislocation):
             m = np.asarray(defect.burgers) / max(np.linalg.norm(defect.burgers), 1e-300)
             item["glide"] = float(F @ m)

@@ -15,6 +15,7 @@ import numpy as np
 
 from fvk_dolfinx import defects as df
 from fvk_dolfinx import geometry as g  # its builders by attribute (tests replace them)
+from fvk_dolfinx.cases.ensembles_table import build_ensembles
 from fvk_dolfinx.cases.schema import DEFECT_KEYS, CaseError, Checker, Lines
 from fvk_dolfinx.cases.validate import Case, check_name, on_boundary_message
 from fvk_dolfinx.geometry.curves import Circle, Polyline, Segment
@@ -138,16 +139,19 @@ def _check_on_mesh(ck: Checker, case: Case, geo, names: dict) -> None:
 
 
 def build_defects(case: Case) -> list:
-    """The defect objects of :mod:`fvk_dolfinx.defects`."""
+    """The defect objects of :mod:`fvk_dolfinx.defects`: the ``[[defects]]`` tables, then the
+    members of the ``[[ensembles]]`` (:mod:`fvk_dolfinx.cases.ensembles_table`)."""
     out = []
     for d in case.defects:
         t = d["type"]
         site = d.get("site")
         site = tuple(site) if isinstance(site, tuple | list) else site
         if t == "wedge_disclination":
-            out.append(df.WedgeDisclination(site, d["angle"], d.get("core_radius")))
+            out.append(df.WedgeDisclination(site, d["angle"], d.get("core_radius"),
+                                            name=d.get("name")))
         elif t == "edge_dislocation":
-            out.append(df.EdgeDislocation(site, d["burgers"], d.get("core_radius")))
+            out.append(df.EdgeDislocation(site, d["burgers"], d.get("core_radius"),
+                                          name=d.get("name")))
         elif t == "dislocation_line":
             out.append(df.DislocationLine(d["curve"], d["burgers"], d["tangent"]))
         elif t == "dislocation_loop":
@@ -163,13 +167,15 @@ def build_defects(case: Case) -> list:
             out.append(df.ScrewDislocation(site, d["b"], **kw))
         elif t == "twist_disclination":
             out.append(df.TwistDisclination(d["density"], d.get("region")))
-    return out
+    return out + build_ensembles(case.ensembles, (case.names or {}).get("domain"))
 
 
-def build_plate(case: Case, geometry, options_prefix: str = "fvk_case_"):
-    """The :class:`~fvk_dolfinx.plate.FvKPlate` of a case on its geometry (collective)."""
+def build_plate(case: Case, geometry, options_prefix: str = "fvk_case_", defects=None):
+    """The :class:`~fvk_dolfinx.plate.FvKPlate` of a case on its geometry (collective), with
+    its defects or the given ones (a dynamics run's current list)."""
     s = case.solver
     pins = [tuple(p) if isinstance(p, tuple | list) else p for p in case.pins]
-    return FvKPlate(geometry, Material(**case.material), build_defects(case), edges=case.edges,
+    defects = build_defects(case) if defects is None else defects
+    return FvKPlate(geometry, Material(**case.material), defects, edges=case.edges,
                     pins=pins, degree=s["degree"], beta=s["beta"], strength=s["strength"],
                     options_prefix=options_prefix)

@@ -21,7 +21,8 @@ from fvk_dolfinx.analysis.adaptivity import adapt
 from fvk_dolfinx.analysis.forces import defect_forces
 from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.analysis.summary import state_summary
-from fvk_dolfinx.cases.build import build_geometry, build_plate
+from fvk_dolfinx.cases.build import build_defects, build_geometry, build_plate
+from fvk_dolfinx.cases.dynamics_table import run_dynamics
 from fvk_dolfinx.cases.schema import CaseError
 from fvk_dolfinx.cases.validate import Case, load_case
 from fvk_dolfinx.continuation import Continuation, ContinuationError, Settings
@@ -156,7 +157,7 @@ def run_case(case: Case | str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD, *,
         "source": case.source, "ranks": comm.size, "h": case.h, "degree": plate.degree,
         "dofs": ndofs, "material": case.material, "defects": case.defects,
         "pins": list(case.pins), **numbers,
-        "search": info, "continuation": continuation,
+        "dynamics": info.pop("dynamics", None), "search": info, "continuation": continuation,
         "wall_time": {**times, "total": sum(times.values())},
         "files": files + [f"{case.name}.json"],
     }
@@ -205,6 +206,10 @@ def _solve(case: Case, geo: Geometry, plate, out_dir: pathlib.Path, log, resume:
     try:
         if case.continuation is not None:
             state, info, continuation = _run_continuation(case, plate, out_dir, log, resume)
+        elif case.dynamics is not None:  # [dynamics]: the defects move (issue 21)
+            state, dynamics = run_dynamics(case, lambda d: build_plate(case, geo, defects=d),
+                                           build_defects(case), out_dir, log)
+            plate, info = state.plate, {"dynamics": dynamics}
         else:
             state, info = find_stable_state(
                 plate, initial=s["initial"], amplitude=s["amplitude"], bump_site=s["bump_site"],

@@ -22,7 +22,10 @@ The schema (every table but ``[geometry]``, ``[material]`` and ``[supports]`` is
                       max_cells (2e6): the largest estimated cell count
                                    (cases.geometry_table.estimate_cells)
     [material]        E, D, nu (default 0.3)
-    [[defects]]       type = one of DEFECT_TYPES, with its keys (see DEFECT_KEYS)
+    [[defects]]       type = one of DEFECT_TYPES, with its keys (see DEFECT_KEYS); point
+                      defects take a name
+    [[ensembles]]     type = "wall" | "dipole" | "lattice" | "random", with its keys
+                      (fvk_dolfinx.cases.ensembles_table: ENSEMBLE_KEYS)
     [supports]        pins = [point name or [x, y], ...]; edges = { EDGE = "free" |
                       "clamped" | "simply_supported" }
     [solver]          degree (2), beta, strength (1.0), initial = "deflation" | "search"
@@ -116,8 +119,8 @@ MAX_CELLS = 2_000_000  # default limit of the estimated cell count ([geometry] m
 # of side h has area sqrt(3)/4 h^2); see estimate_cells for how close that is
 CELLS_PER_H2 = 4.0 / math.sqrt(3.0)
 
-TABLES = ("case", "geometry", "material", "defects", "supports", "solver", "output",
-          "continuation", "refinement")
+TABLES = ("case", "geometry", "material", "defects", "ensembles", "supports", "solver",
+          "output", "continuation", "refinement", "dynamics")
 CASE_KEYS = ("name", "title", "description", "figure", "claim")
 GEOMETRY_KEYS = {
     "paper_plate": ("builder", "case", "h", "refine", "order", "max_cells"),
@@ -137,12 +140,14 @@ OUTPUT_KEYS = ("fields", "pictures", "format", "probe_radius")
 CONTINUATION_KEYS = ("start", "target", "ds", "ds_max", "max_steps", "switch_branch")
 REFINEMENT_KEYS = ("indicator", "steps", "fraction", "max_dofs")
 
-# defect type -> {key: (kind, required)}; kinds: site, curve, region, number, vector
+# defect type -> {key: (kind, required)}; kinds: site, curve, region, number, vector,
+# positive, name
 DEFECT_KEYS: dict[str, dict[str, tuple[str, bool]]] = {
     "wedge_disclination": {"site": ("site", True), "angle": ("number", False),
-                           "s": ("number", False), "core_radius": ("positive", False)},
+                           "s": ("number", False), "core_radius": ("positive", False),
+                           "name": ("name", False)},
     "edge_dislocation": {"site": ("site", True), "burgers": ("vector", True),
-                         "core_radius": ("positive", False)},
+                         "core_radius": ("positive", False), "name": ("name", False)},
     "dislocation_line": {"curve": ("curve", True), "burgers": ("vector", True),
                          "tangent": ("vector", True)},
     "dislocation_loop": {"curve": ("closed_curve", True), "b": ("number", True)},

@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 
 from fvk_dolfinx.analysis.adaptivity import INDICATORS
+from fvk_dolfinx.cases.dynamics_table import check_dynamics
+from fvk_dolfinx.cases.ensembles_table import check_ensembles
 from fvk_dolfinx.cases.geometry_table import (
     check_cells,
     check_geometry,
@@ -59,6 +61,8 @@ class Case:
         geometry: builder name and its arguments (numbers and names checked).
         material: ``{"E", "D", "nu"}``.
         defects: one dict per defect, ``type`` plus its keys (numbers evaluated).
+        ensembles: one dict per ``[[ensembles]]`` table (cases.ensembles_table).
+        dynamics: the ``[dynamics]`` settings (cases.dynamics_table), or None.
         pins, edges: the supports.
         solver, output: settings with defaults filled in.
         continuation: settings, or None.
@@ -83,6 +87,8 @@ class Case:
     source: str = "<dict>"
     names: dict | None = None
     refinement: dict | None = None  # [refinement] settings, or None
+    ensembles: list[dict] = dataclasses.field(default_factory=list)  # [[ensembles]] tables
+    dynamics: dict | None = None  # [dynamics] settings, or None
 
     @property
     def h(self) -> float | None:
@@ -167,18 +173,20 @@ def parse_case(data: dict, *, source: str = "<dict>", text: str | None = None,
     geometry, names = check_geometry(ck, data.get("geometry", {}), pathlib.Path(base))
     material = _check_material(ck, data.get("material", {}))
     defects = _check_defects(ck, data.get("defects", []), names)
+    ensembles = check_ensembles(ck, data.get("ensembles", []), names, defects)
     pins, edges = _check_supports(ck, data.get("supports", {}), names)
     solver = _check_solver(ck, data.get("solver", {}), names)
     output = _check_output(ck, data.get("output", {}))
     continuation = _check_continuation(ck, data.get("continuation"), solver)
     refinement = _check_refinement(ck, data.get("refinement"))
+    dynamics = check_dynamics(ck, data.get("dynamics"), continuation is not None)
     if ck.problems:
         raise CaseError(ck.problems, source)
     return Case(name=name, title=strings["title"] or name, description=strings["description"],
                 figure=strings["figure"], claim=strings["claim"], geometry=geometry,
                 material=material, defects=defects, pins=pins, edges=edges, solver=solver,
                 output=output, continuation=continuation, source=source, names=names,
-                refinement=refinement)
+                refinement=refinement, ensembles=ensembles, dynamics=dynamics)
 
 
 def _check_material(ck: Checker, data: Any) -> dict:
@@ -252,6 +260,8 @@ def _check_defects(ck: Checker, data: Any, names: dict | None) -> list[dict]:
                 item[key] = ck.point(d[key], p)
             elif k == "positive":
                 item[key] = ck.number(d, path, key, low=0.0, low_open=True)
+            elif k == "name":
+                item[key] = ck.string(d, path, key)
             else:
                 item[key] = ck.number(d, path, key)
         if kind == "wedge_disclination":
