@@ -265,6 +265,20 @@ KEY_TEXT = {
                      "max_steps": "step limit",
                      "switch_branch": "follow the buckled branch at a pitchfork"},
     "defects": {},
+    "ensembles": {},
+    "dynamics": {"t_end": "the final time (required)",
+                 "glide": "dislocation glide mobility M_g (v = M F along the Burgers vector)",
+                 "climb": "dislocation climb mobility M_c (0: glide only)",
+                 "disclination": "disclination mobility (isotropic)",
+                 "tol": "local error per step, a length (embedded Heun/Euler)",
+                 "capture_radius": "opposite defects closer than this annihilate",
+                 "exit_distance": "closer than this to a free edge a defect leaves the sheet "
+                                  "(default capture_radius)",
+                 "stop_distance": "closer than this to a clamped or simply supported edge or a "
+                                  "pin the run stops (default capture_radius)",
+                 "dt": "the first step (default from the gaps)", "dt_max": "the largest step",
+                 "max_steps": "limit of accepted steps",
+                 "field_times": "times at which the fields are written"},
     "refinement": {"indicator": "the error indicator that marks cells",
                    "steps": "mark-and-refine steps after the solve",
                    "fraction": "the fraction of the indicator marked for refinement",
@@ -281,11 +295,18 @@ def _table_keys(table: str) -> tuple[str, ...]:
                        f"{table.upper()}_KEYS tuple to list its keys")
 
 
-TABLE_KEYS = {t: _table_keys(t) for t in cases.TABLES if t not in ("geometry", "defects")}
+TABLE_KEYS = {t: _table_keys(t) for t in cases.TABLES
+              if t not in ("geometry", "defects", "ensembles")}
 KIND_TEXT = {"site": "a point name or `[x, y]`", "curve": "a curve name",
              "closed_curve": "the name of a closed curve", "region": "a region name",
              "number": "a number (or an expression of `pi`)", "vector": "`[x, y]`",
-             "positive": "a number > 0"}
+             "positive": "a number > 0", "name": "a string (addresses the defect in results)",
+             "point": "`[x, y]`", "points2": "`[[x, y], [x, y]]`", "count": "an integer >= 1",
+             "counts": "`[n1, n2]`, integers >= 1", "seed": "an integer >= 0",
+             "nonnegative": "a number >= 0", "boolean": "`true` or `false`",
+             "string": "a string (the members' names start with it)",
+             "random_region": "`{ circle = [x, y, r] }` or `{ box = [[x0, y0], [x1, y1]] }` "
+                              "(default: the plate)"}
 
 
 def _defaults() -> dict:
@@ -296,10 +317,11 @@ def _defaults() -> dict:
     case = cases.parse_case(minimal)
     out = {t: getattr(case, t) for t in ("geometry", "material", "solver", "output")}
     for table in cases.TABLES:
-        if table in minimal or table in out or table in ("case", "defects"):
+        if table in minimal or table in out or table in ("case", "defects", "ensembles"):
             continue
         try:  # an optional table given empty: its defaults, if it has no required key
-            value = getattr(cases.parse_case(dict(minimal, **{table: {}})), table, None)
+            given = {"t_end": 1.0} if table == "dynamics" else {}  # its one required key
+            value = getattr(cases.parse_case(dict(minimal, **{table: given})), table, None)
         except cases.CaseError:
             value = None
         if isinstance(value, dict):
@@ -345,6 +367,9 @@ def _schema_page() -> None:
         if table == "defects":
             lines += _defect_tables()
             continue
+        if table == "ensembles":
+            lines += _ensemble_tables()
+            continue
         lines += [f"## `[{table}]`", ""]
         if table == "geometry":
             lines += _geometry_tables(defaults["geometry"])
@@ -352,7 +377,8 @@ def _schema_page() -> None:
         lines += ["| key | meaning | default |", "|---|---|---|"]
         for key in TABLE_KEYS[table]:
             default = defaults.get(table, {}).get(key) if table in defaults else None
-            if table == "material" and key in ("E", "D"):
+            if table == "material" and key in ("E", "D") or (table, key) == ("dynamics",
+                                                                             "t_end"):
                 default = "(required)"
             lines.append(f"| `{key}` | {_describe(table, key)} | "
                          f"{default if default == '(required)' else _fmt(default)} |")
@@ -404,6 +430,22 @@ def _defect_tables() -> list[str]:
     lines += ["", "What each type means (signs, the 2b convention of dislocations): see the "
               "[theory page](../theory.md) and the classes of `fvk_dolfinx.defects` in the "
               "[API reference](api.md).", ""]
+    return lines
+
+
+def _ensemble_tables() -> list[str]:
+    lines = ["## `[[ensembles]]`", "",
+             "Many point defects at once (`fvk_dolfinx.ensembles`), named `NAME0`, `NAME1`, ... "
+             "(a dipole: `NAME+`, `NAME-`; a lattice: `NAMEi_j`). Each entry has `type` = one "
+             "of " + ", ".join(f"`{t}`" for t in cases.ENSEMBLE_TYPES) + ", and the keys of its "
+             "type; every member must lie inside the plate:", "",
+             "| type | key | value | required |", "|---|---|---|---|"]
+    for kind, keys in cases.ENSEMBLE_KEYS.items():
+        for i, (key, (what, required)) in enumerate(keys.items()):
+            lines.append(f"| {'`' + kind + '`' if i == 0 else ''} | `{key}` | "
+                         f"{KIND_TEXT.get(what, what)} | {'yes' if required else 'no'} |")
+    lines += ["", "The derivations and the kinetic laws of `[dynamics]`: "
+              "`docs/derivations/dynamics.md`.", ""]
     return lines
 
 

@@ -5,9 +5,11 @@ from importlib.metadata import PackageNotFoundError, version
 from fvk_dolfinx import compat  # noqa: F401  (first: refuses an unsupported DOLFINx at once)
 from fvk_dolfinx.analysis.adaptivity import adapt
 from fvk_dolfinx.analysis.deflated_continuation import deflated_continuation
+from fvk_dolfinx.analysis.dynamics import Mobility, evolve_defects
 from fvk_dolfinx.analysis.forces import defect_forces
 from fvk_dolfinx.analysis.relaxation import relax_defects
 from fvk_dolfinx.analysis.search import find_stable_state
+from fvk_dolfinx.analysis.trajectory import Trajectory
 from fvk_dolfinx.defects import (
     BendingGrowth,
     DisclinationDensity,
@@ -22,6 +24,13 @@ from fvk_dolfinx.defects import (
     TwistDisclination,
     WedgeDisclination,
     core_refinement,
+)
+from fvk_dolfinx.ensembles import (
+    check_ensemble,
+    defect_lattice,
+    dislocation_dipole,
+    dislocation_wall,
+    random_dislocations,
 )
 from fvk_dolfinx.geometry import (
     Circle,
@@ -57,6 +66,7 @@ __all__ = [
     "FvKState",
     "Geometry",
     "Material",
+    "Mobility",
     "NewtonError",
     "PlasticDensities",
     "Polyline",
@@ -66,19 +76,26 @@ __all__ = [
     "Segment",
     "SolveWarning",
     "StretchingGrowth",
+    "Trajectory",
     "TwistDisclination",
     "WedgeDisclination",
-    "__version__",
     "adapt",
+    "check_ensemble",
     "core_refinement",
     "defect_forces",
+    "defect_lattice",
     "deflated_continuation",
     "disc",
+    "dislocation_dipole",
+    "dislocation_wall",
+    "evolve_defects",
     "find_stable_state",
     "from_gmsh",
     "paper_plate",
     "polygon",
+    "random_dislocations",
     "rectangle",
     "refine_geometry",
     "relax_defects",
+    "__version__",
 ]

@@ -10,7 +10,7 @@ with ``M_d`` (:class:`Mobility`).
 The positions are integrated by the embedded Heun/Euler pair: a step ``dt`` takes the Euler
 point ``x_E = x + dt v(x)``, solves there (warm-started from the last equilibrium), and moves to
 the Heun point ``x_H = x + dt (v(x) + v(x_E)) / 2``; ``|x_H - x_E|`` estimates the Euler
-error, the step is rejected above ``tol`` and the next one scaled by ``0.9 sqrt(tol / err)``
+error, the step is rejected above ``tol`` and the next one scaled by ``0.8 sqrt(tol / err)``
 (between 0.2 and 2). No defect moves more than a quarter of its gap to the nearest obstacle
 or other defect in one step.
 
@@ -50,8 +50,14 @@ __all__ = ["GAP_FRACTION", "MAX_REJECTIONS", "Mobility", "evolve_defects", "oppo
 GAP_FRACTION = 0.25
 # Rejected steps in a row before the run stops ("step_failed").
 MAX_REJECTIONS = 30
+# Bisections of the fraction of a step at which a defect reaches its force's limit.
+LANDING_BISECTIONS = 40
+# The limit is approached by ordinary steps ending short of it (0.9 of the way) until it lies
+# within this many tol of the defects; the last stretch is one Euler step (error ~ its length
+# over the gap, on a stretch this short).
+LANDING_REACH = 4.0
 # Step-size controller: safety factor and the bounds of the factor per step.
-SAFETY, SHRINK_MIN, GROW_MAX = 0.9, 0.2, 2.0
+SAFETY, SHRINK_MIN, GROW_MAX = 0.8, 0.2, 2.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -322,6 +328,20 @@ class _Run:
             try:
                 _, plate, f2 = self.evaluate(self.moved(xe), self.start_vec)
             except (ForceLimitError, NewtonError) as e:
+                f = self.landing(x, v1, dt, e) if isinstance(e, ForceLimitError) else None
+                reach = None if f is None else max(f * dt * np.linalg.norm(v1[n]) for n in x)
+                if reach is not None and reach > LANDING_REACH * self.tol:
+                    dt, tries = 0.9 * f * dt, tries + 1  # a step to just short of the limit
+                    continue
+                if f is not None:  # the limit is within reach: go there (Euler), the event
+                    self.defects = self.moved({n: x[n] + f * dt * v1[n] for n in x})
+                    self.t += f * dt
+                    self.step += 1
+                    self.dt_taken = f * dt
+                    return self.limit_event(ForceLimitError(
+                        f"{self.defects[e.index].name} reached the distance its force needs "
+                        f"({e.limit:.4g}); a step further: {e}", e.kind, e.index, e.other,
+                        e.limit, e.limit))
                 self.say(f"step rejected at dt = {dt:.3g}: {str(e)[:100]}")
                 dt, tries = 0.25 * dt, tries + 1
                 continue
@@ -341,6 +361,33 @@ class _Run:
         self.stop("step_failed", list(x), math.nan, "solver",
                   f"no step accepted after {MAX_REJECTIONS} tries (last dt = {dt:.3g})")
         return False
+
+    def landing(self, x: dict, v: dict, dt: float, e: ForceLimitError) -> float | None:
+        """The fraction of the Euler step ``x + dt v`` at which the obstacle of ``e`` comes to
+        the distance its force needs (bisection on the distance, no solve), or None where the
+        step does not cross it (the trial failed for another reason: the step is rejected)."""
+        name = self.defects[e.index].name
+        other = None if e.other is None else self.defects[e.other].name
+        pins = [self.plate.site(p)[:2] for p in self.plate.pins]
+
+        def gap(f):
+            xi = x[name] + f * dt * v[name]
+            if other is not None:
+                return float(np.linalg.norm(xi - x[other] - f * dt * v[other])) - e.limit
+            if e.kind == "boundary":
+                return distance_to_boundary(self.plate, xi) - e.limit
+            return min((float(np.linalg.norm(xi - p)) for p in pins), default=math.inf) \
+                - e.limit
+
+        if gap(1.0) > 0:
+            return None
+        if gap(0.0) <= 0:
+            return 0.0
+        lo, hi = 0.0, 1.0
+        for _ in range(LANDING_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if gap(mid) > 0 else (lo, mid)
+        return hi
 
     def gap_cap(self, x: dict, v: dict) -> float:
         """The largest dt moving no defect more than GAP_FRACTION of its gap to the nearest

@@ -11,6 +11,8 @@ output folder (default ``output/NAME/``)::
     NAME.png         the paper-style figure (warped w + the three stress maps)
     NAME_w.png       the warped surface alone
     NAME_path.csv    with [continuation]: the path (and NAME_branch.csv), checkpoints, diagrams
+    NAME_dynamics_trajectory.csv   with [dynamics]: the defects' paths in time (and
+                     NAME_dynamics.json, NAME_dynamics_paths.png, the checkpoint)
 
 The modules: :mod:`~fvk_dolfinx.cases.schema` (the tables and keys, :class:`CaseError`),
 :mod:`~fvk_dolfinx.cases.geometry_table` and :mod:`~fvk_dolfinx.cases.validate` (the checks,
@@ -22,6 +24,8 @@ from fvk_dolfinx.analysis.equilibria import buckling_mode, buckling_modes, is_w_
 from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.analysis.summary import state_summary
 from fvk_dolfinx.cases.build import build_defects, build_geometry, build_plate
+from fvk_dolfinx.cases.dynamics_table import DYNAMICS_KEYS
+from fvk_dolfinx.cases.ensembles_table import ENSEMBLE_KEYS, ENSEMBLE_TYPES
 from fvk_dolfinx.cases.geometry_table import estimate_cells
 from fvk_dolfinx.cases.run import SolveError, refine_case, run_case
 from fvk_dolfinx.cases.schema import (
@@ -52,7 +56,7 @@ __all__ = [
     "TABLES", "BUILDERS", "GEOMETRY_KEYS", "CASE_KEYS", "MATERIAL_KEYS", "DEFECT_KEYS",
     "DEFECT_TYPES", "SUPPORT_KEYS", "EDGE_KINDS", "SOLVER_KEYS", "INITIAL", "OUTPUT_KEYS",
     "CONTINUATION_KEYS", "REFINEMENT_KEYS", "MAX_CELLS", "PAPER_CASES", "PAPER_POINTS",
-    "PAPER_CURVES",
+    "PAPER_CURVES", "ENSEMBLE_KEYS", "ENSEMBLE_TYPES", "DYNAMICS_KEYS",
     # reading, building and running cases
     "Case", "CaseError", "SolveError", "load_case", "parse_case", "estimate_cells",
     "build_geometry", "build_defects", "build_plate", "run_case", "refine_case",

@@ -38,7 +38,7 @@ ENSEMBLE_KEYS: dict[str, dict[str, tuple[str, bool]]] = {
                 "counts": ("counts", True), "burgers": ("point", False),
                 "angle": ("number", False), "alternate": ("boolean", False), **COMMON},
     "random": {"density": ("positive", True), "magnitude": ("positive", True),
-               "seed": ("seed", True), "region": ("region", False),
+               "seed": ("seed", True), "region": ("random_region", False),
                "neutral": ("boolean", False), "min_distance": ("nonnegative", False),
                "margin": ("nonnegative", False), **COMMON},
 }
