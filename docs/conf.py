@@ -278,7 +278,9 @@ KEY_TEXT = {
                                   "pin the run stops (default capture_radius)",
                  "dt": "the first step (default from the gaps)", "dt_max": "the largest step",
                  "max_steps": "limit of accepted steps",
-                 "field_times": "times at which the fields are written"},
+                 "field_times": "times at which the fields are written",
+                 "stability": "count the unstable directions at every step and leave an "
+                              "unstable state down its softest mode (the buckled branch)"},
     "refinement": {"indicator": "the error indicator that marks cells",
                    "steps": "mark-and-refine steps after the solve",
                    "fraction": "the fraction of the indicator marked for refinement",

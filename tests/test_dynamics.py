@@ -4,8 +4,8 @@ Flat free discs (R = 1, E = 1; w clamped with D = 1 or pinned: flat), Dirac disl
 rebuilt each step on one mesh refined along their track: a glide dipole annihilating against
 the closed-form time law with the disc's images, a dislocation gliding to the free edge against
 the image-force law and leaving the sheet, the stops at a clamped edge and at a pin, the kinetic
-law's glide/climb split, resume from the checkpoint, 2 ranks = 1 along the whole trajectory, the
-[dynamics] table of a case file.
+law's glide/climb split, resume from the checkpoint, 2 ranks = 1 along the whole trajectory, an
+unstable flat state switched to the buckled branch, the [dynamics] table of a case file.
 """
 
 import math
@@ -186,6 +186,27 @@ def test_clamped_edge_and_pin_stop_the_run(comm):
     # the pin's force limit (0.104 on this mesh) comes before the stop distance 0.1
     assert pinned.reason == "pin" and pinned.events[-1]["distance"] < 0.11
     assert pinned.rows[-1]["x_e"] > 0.7
+
+
+def test_unstable_flat_state_switches_branch(comm):
+    """With stability=True every row has the stability count; a Dirac dislocation (b = 0.01)
+    in a clamped disc with D = 5e-5 (above its buckling threshold: the flat state has 2
+    unstable directions) starts on the buckled branch: the "branch_switch" event at t = 0,
+    then stable buckled states (max|w| ~ 0.04) at every step, the steps warm-started on that
+    branch, the force below the flat one (buckling screens the dislocation: measured 5.7e-6
+    against 1.04e-5)."""
+    geo = disc(comm, radius=1.0, h=0.1)
+    traj = evolve_defects(lambda d: FvKPlate(geo, Material(1.0, 5e-5), d,
+                                             edges={"boundary": "clamped"}),
+                          [EdgeDislocation((0.3, 0.0), (B, 0.0), name="e")], 1e9, max_steps=2,
+                          stability=True, capture_radius=0.1)
+    say(comm, f"\n[branch] {traj.events[0]['message']}; rows "
+        f"{[(r['stability'], round(r['max_abs_w'], 4), r['Fx_e']) for r in traj.rows]}")
+    assert [e["kind"] for e in traj.events] == ["branch_switch"] and traj.events[0]["t"] == 0
+    assert "2 direction(s)" in traj.events[0]["message"]
+    assert [r["stability"] for r in traj.rows] == [0, 0, 0] and traj.reason == "steps"
+    assert all(r["max_abs_w"] > 0.02 for r in traj.rows)
+    assert 0 < traj.rows[0]["Fx_e"] < 0.8e-5
 
 
 def test_kinetic_law_and_refusals():

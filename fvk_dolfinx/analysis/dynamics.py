@@ -35,6 +35,7 @@ import numpy as np
 from dolfinx import fem
 
 from fvk_dolfinx.analysis.annulus import POINT_DEFECTS, ForceLimitError, distance_to_boundary
+from fvk_dolfinx.analysis.equilibria import buckling_mode, perturbed
 from fvk_dolfinx.analysis.forces import background_state, defect_forces
 from fvk_dolfinx.analysis.trajectory import Trajectory, checkpoint_data, read_checkpoint
 from fvk_dolfinx.defects import EdgeDislocation
@@ -56,6 +57,8 @@ LANDING_BISECTIONS = 40
 # within this many tol of the defects; the last stretch is one Euler step (error ~ its length
 # over the gap, on a stretch this short).
 LANDING_REACH = 4.0
+# Rounds of leaving an unstable equilibrium down its softest mode (stability=True).
+BRANCH_ROUNDS = 3
 # Step-size controller: safety factor and the bounds of the factor per step.
 SAFETY, SHRINK_MIN, GROW_MAX = 0.8, 0.2, 2.0
 
@@ -166,6 +169,7 @@ def evolve_defects(factory: Callable, defects: Sequence, t_end: float, *,
                    dt_max: float = math.inf, max_steps: int = 500,
                    solve: Callable | None = None, field_times: Sequence[float] = (),
                    output=None, name: str = "dynamics", resume: bool = False,
+                   stability: bool = False, branch_amplitude: float = 0.05,
                    log: Callable[[str], None] | None = None) -> Trajectory:
     """Move the point defects in physical time with ``v = M F`` until ``t_end`` (collective).
 
@@ -196,6 +200,11 @@ def evolve_defects(factory: Callable, defects: Sequence, t_end: float, *,
         name: the files' stem.
         resume: go on from ``output``'s checkpoint (``defects`` is the initial list of the
             run that wrote it: its fixed sources and its point defects by name).
+        stability: count the unstable directions of every accepted equilibrium (a column
+            ``stability``); an unstable one is left down its softest mode (Newton from it
+            plus ``branch_amplitude`` x the mode, both signs, up to BRANCH_ROUNDS times while
+            the count falls), recorded as a "branch_switch" event.
+        branch_amplitude: the size (max |w|) of that perturbation.
         log: a callable for progress lines.
 
     Returns:
@@ -212,6 +221,7 @@ def evolve_defects(factory: Callable, defects: Sequence, t_end: float, *,
     run.output = None if output is None else pathlib.Path(output)
     run.stem, run.tol, run.dt_max = name, float(tol), float(dt_max)
     run.field_times = sorted(float(t) for t in field_times if 0 <= t <= t_end)
+    run.stability, run.amplitude = bool(stability), float(branch_amplitude)
     if resume:
         run.restore()
     run.dt = dt if run.dt is None else run.dt
@@ -232,6 +242,7 @@ class _Run:
         self.state, self.start_vec, self.background = None, None, None
         self.fields_done: list[int] = []
         self.rejected = 0
+        self.stability, self.amplitude = False, 0.0
 
     # --- the defects ---------------------------------------------------------------------
     def points(self) -> list[int]:
@@ -272,6 +283,34 @@ class _Run:
         names = {f["index"]: defects[f["index"]].name for f in found}
         return state, plate, {names[f["index"]]: np.array(f["force"]) for f in found}
 
+    def down_the_mode(self, state, plate, forces):
+        """An unstable equilibrium left down its softest mode (both signs, BRANCH_ROUNDS
+        rounds while the count falls); the "branch_switch" event with the counts."""
+        first, best = state.stability, state
+        for _ in range(BRANCH_ROUNDS):
+            _, mode = buckling_mode(plate, best)
+            found = []
+            for sign in (1.0, -1.0):
+                try:
+                    found.append(self.solve(plate, perturbed(plate, best, mode,
+                                                             sign * self.amplitude)))
+                except NewtonError:
+                    continue
+            better = [s for s in found if s.stability < best.stability]
+            if not better:
+                break
+            best = min(better, key=lambda s: (s.stability, s.energies()["pi"]))
+            if best.stability == 0:
+                break
+        if best is state:
+            return state, forces
+        self.record("branch_switch", [], math.nan, "stability",
+                    f"unstable equilibrium ({first} direction(s)) left down its softest mode: "
+                    f"{best.stability} unstable direction(s), max|w| = "
+                    f"{best.max_abs_deflection():.4g}")
+        found = defect_forces(best, background=self.background)
+        return best, {self.defects[f["index"]].name: np.array(f["force"]) for f in found}
+
     def velocities(self, forces: dict) -> dict[str, np.ndarray]:
         by_name = {self.defects[i].name: self.defects[i] for i in self.points()}
         return {n: self.mobility.velocity(by_name[n], F) for n, F in forces.items()}
@@ -294,6 +333,8 @@ class _Run:
             except NewtonError as e:
                 self.stop("solve_failed", [], math.nan, "solver", f"Newton failed: {e}")
                 break
+            if self.stability and state.stability > 0:
+                state, forces = self.down_the_mode(state, plate, forces)
             self.accept(state, plate, forces)
             if not self.points():
                 self.traj.reason = "empty"
@@ -494,6 +535,8 @@ class _Run:
         row = {"step": self.step, "t": self.t, "dt": self.dt_taken,
                "pi": state.energies()["pi"], "max_abs_w": state.max_abs_deflection(),
                "alive": len(self.points()), "rejected": self.rejected}
+        if self.stability:
+            row["stability"] = state.stability
         sites = self.sites()
         for n in self.traj.names:
             xy, F = sites.get(n), forces.get(n)

@@ -33,10 +33,12 @@ class Trajectory:
         names: every point defect's name, in the order of the initial list.
         rows: dicts with ``step``, ``t``, ``dt`` (the step that led here), ``pi``,
             ``max_abs_w``, ``alive`` (the number of point defects left), ``rejected`` (the
-            steps rejected before this one), then per name ``x_NAME``, ``y_NAME``,
+            steps rejected before this one), ``stability`` (with ``stability=True``: the
+            unstable directions of the step's equilibrium), then per name ``x_NAME``, ``y_NAME``,
             ``Fx_NAME``, ``Fy_NAME`` (NaN once removed).
         events: dicts with ``kind`` ("annihilation", "exit", "clamped_edge",
-            "simply_supported_edge", "pin", "collision", "obstacle", "solve_failed"), ``t``,
+            "simply_supported_edge", "pin", "collision", "obstacle", "branch_switch",
+            "solve_failed", "step_failed"), ``t``,
             ``step``, ``defects`` (names), ``distance``, ``cause`` ("capture" within the
             capture radius or exit distance, "force" where the force could no longer be
             measured), ``message``.

@@ -6,7 +6,9 @@ the kinetic law ``v = M F`` from t = 0 to ``t_end``
 
     [dynamics]    t_end, glide (1), climb (0: glide only), disclination (1), tol (1e-3),
                   capture_radius (0.05), exit_distance, stop_distance (capture_radius),
-                  dt, dt_max, max_steps (500), field_times ([])
+                  dt, dt_max, max_steps (500), field_times ([]), stability (false: the
+                  unstable directions counted at every step, an unstable state switched
+                  to the buckled branch)
 
 The run writes ``NAME_trajectory.csv``, ``NAME_dynamics.json``, ``NAME_paths.png``, the
 checkpoint and the fields at ``field_times`` into the output folder; the summary's
@@ -23,7 +25,8 @@ from fvk_dolfinx.cases.schema import Checker, type_name
 __all__ = ["DYNAMICS_KEYS", "check_dynamics", "run_dynamics"]
 
 DYNAMICS_KEYS = ("t_end", "glide", "climb", "disclination", "tol", "capture_radius",
-                 "exit_distance", "stop_distance", "dt", "dt_max", "max_steps", "field_times")
+                 "exit_distance", "stop_distance", "dt", "dt_max", "max_steps", "field_times",
+                 "stability")
 
 
 def check_dynamics(ck: Checker, data: Any, continuation: bool) -> dict | None:
@@ -49,6 +52,7 @@ def check_dynamics(ck: Checker, data: Any, continuation: bool) -> dict | None:
         "dt_max": ck.number(data, path, "dt_max", None, **pos),
         "max_steps": ck.number(data, path, "max_steps", 500, integer=True, low=1),
         "field_times": [],
+        "stability": ck.boolean(data, path, "stability", False),
     }
     times = data.get("field_times", [])
     if not isinstance(times, list):
@@ -71,7 +75,7 @@ def run_dynamics(case, factory, defects, out_dir, log) -> tuple[Any, dict]:
         stop_distance=s["stop_distance"], dt=s["dt"],
         dt_max=s["dt_max"] if s["dt_max"] is not None else float("inf"),
         max_steps=s["max_steps"], field_times=s["field_times"], output=out_dir,
-        name=f"{case.name}_dynamics", log=log)
+        name=f"{case.name}_dynamics", stability=s["stability"], log=log)
     summary = traj.summary()
     summary.pop("rows")
     summary["survivors"] = traj.rows[-1]["alive"] if traj.rows else 0

@@ -21,7 +21,7 @@ from __future__ import annotations
 from typing import Any
 
 from fvk_dolfinx import ensembles as ens
-from fvk_dolfinx.cases.schema import Checker, type_name
+from fvk_dolfinx.cases.schema import Checker, typed_tables
 from fvk_dolfinx.geometry.domain import DiscDomain, rectangle_domain
 
 __all__ = ["ENSEMBLE_KEYS", "ENSEMBLE_TYPES", "build_ensembles", "check_ensembles"]
@@ -100,23 +100,11 @@ def check_ensembles(ck: Checker, data: Any, names: dict | None, defects: list[di
                     ) -> list[dict]:
     """The ``[[ensembles]]`` tables as dicts (``type`` plus its keys), each built once to check
     its members against the domain and the names (problems go to ``ck``)."""
-    if not isinstance(data, list):
-        ck.fail(("ensembles",), "must be an array of tables [[ensembles]], got "
-                + type_name(data))
-        return []
     out = []
     taken = {d["name"]: ("defects", i) for i, d in enumerate(defects) if d.get("name")}
     domain = None if names is None else names.get("domain")
-    for i, d in enumerate(data):
-        path = ("ensembles", i)
-        if not isinstance(d, dict):
-            ck.fail(path, f"must be a table, got {type_name(d)}")
-            continue
-        kind = ck.string(d, path, "type", required=True, choices=ENSEMBLE_TYPES)
-        if kind is None:
-            continue
-        spec = ENSEMBLE_KEYS[kind]
-        ck.table(d, path, ("type",) + tuple(spec), f" for a {kind} ensemble")
+    for i, path, d, kind, spec in typed_tables(ck, data, "ensembles", ENSEMBLE_KEYS,
+                                               " ensemble"):
         item: dict[str, Any] = {"type": kind}
         before = len(ck.problems)
         for key, (k, required) in spec.items():

@@ -93,6 +93,7 @@ __all__ = [
     "dotted",
     "eval_number",
     "type_name",
+    "typed_tables",
 ]
 
 
@@ -368,3 +369,24 @@ class Checker:
 def type_name(value: Any) -> str:
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
             list: "a list", dict: "a table"}.get(type(value), type(value).__name__)
+
+
+def typed_tables(ck: Checker, data: Any, table: str, keys: dict, what: str = "") -> list:
+    """The entries of an array of tables ``[[table]]`` whose ``type`` is one of ``keys``:
+    ``(i, path, entry, type, its key spec)`` for each, their unknown keys reported; problems
+    (not an array, not a table, an unknown type) go to ``ck``."""
+    if not isinstance(data, list):
+        ck.fail((table,), f"must be an array of tables [[{table}]], got " + type_name(data))
+        return []
+    out = []
+    for i, d in enumerate(data):
+        path = (table, i)
+        if not isinstance(d, dict):
+            ck.fail(path, f"must be a table, got {type_name(d)}")
+            continue
+        kind = ck.string(d, path, "type", required=True, choices=tuple(keys))
+        if kind is None:
+            continue
+        ck.table(d, path, ("type",) + tuple(keys[kind]), f" for a {kind}{what}")
+        out.append((i, path, d, kind, keys[kind]))
+    return out

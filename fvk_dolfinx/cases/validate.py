@@ -33,7 +33,6 @@ from fvk_dolfinx.cases.schema import (
     CASE_KEYS,
     CONTINUATION_KEYS,
     DEFECT_KEYS,
-    DEFECT_TYPES,
     EDGE_KINDS,
     INITIAL,
     MATERIAL_KEYS,
@@ -46,6 +45,7 @@ from fvk_dolfinx.cases.schema import (
     Checker,
     Lines,
     type_name,
+    typed_tables,
 )
 from fvk_dolfinx.geometry.domain import boundary_tol, inside
 
@@ -232,20 +232,8 @@ def check_name(ck: Checker, value: Any, path: tuple, kind: str, names: dict | No
 
 
 def _check_defects(ck: Checker, data: Any, names: dict | None) -> list[dict]:
-    if not isinstance(data, list):
-        ck.fail(("defects",), "must be an array of tables [[defects]], got " + type_name(data))
-        return []
     out = []
-    for i, d in enumerate(data):
-        path = ("defects", i)
-        if not isinstance(d, dict):
-            ck.fail(path, f"must be a table, got {type_name(d)}")
-            continue
-        kind = ck.string(d, path, "type", required=True, choices=DEFECT_TYPES)
-        if kind is None:
-            continue
-        spec = DEFECT_KEYS[kind]
-        ck.table(d, path, ("type",) + tuple(spec), f" for a {kind}")
+    for i, path, d, kind, spec in typed_tables(ck, data, "defects", DEFECT_KEYS):
         item: dict[str, Any] = {"type": kind}
         for key, (k, required) in spec.items():
             p = path + (key,)
