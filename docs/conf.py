@@ -242,7 +242,13 @@ KEY_TEXT = {
                  "path": "a gmsh `.msh` file, relative to the case file; physical-group names "
                          "become the names",
                  "max_cells": "refuse a mesh whose estimated cell count is larger (before "
-                              "meshing)"},
+                              "meshing)",
+                 "holes": "`{ NAME = { circle = [x, y, r] } | { polygon = [...] } }` (or a "
+                          "list: names `hole`, `hole_1`, ...), meshed as holes with "
+                          "traction-free edges named NAME; for `msh`, `[NAME, ...]` of physical "
+                          "surfaces that are holes (docs/derivations/holes.md)",
+                 "inner_radius": "the annulus's hole (edge `inner`)",
+                 "outer_radius": "the annulus's outer radius (edge `outer`)"},
     "material": {"E": "2D Young's modulus [f/l]", "D": "bending modulus [f l]",
                  "nu": "Poisson ratio"},
     "supports": {"pins": "points (names or `[x, y]`) where w = 0; a plate free on every edge "
@@ -285,6 +291,17 @@ KEY_TEXT = {
                    "steps": "mark-and-refine steps after the solve",
                    "fraction": "the fraction of the indicator marked for refinement",
                    "max_dofs": "stop refining above this many unknowns"},
+    "foundation": {"stiffness": "Winkler stiffness k > 0 of `k/2 (w - f)^2` [f/l^3]; with a "
+                                "foundation no pins are needed",
+                   "shape": "the substrate's height f: a number or an expression of `x`, `y`, "
+                            "`pi` and sin, cos, exp, sqrt, ... [l]",
+                   "region": "the adhesion region (a region name); default everywhere"},
+    "membrane_load": {"uniaxial": "a uniaxial far-field stress along `angle` (negative: "
+                                  "compression) [f/l], scaled by the strength",
+                      "biaxial": "`s` (equibiaxial) or `[sxx, syy]` [f/l]",
+                      "shear": "a pure shear stress sigma12 [f/l]",
+                      "stress": "`[sxx, syy, sxy]` [f/l]",
+                      "angle": "the direction of a uniaxial load from the x axis"},
 }
 
 

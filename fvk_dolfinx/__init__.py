@@ -32,11 +32,15 @@ from fvk_dolfinx.ensembles import (
     dislocation_wall,
     random_dislocations,
 )
+from fvk_dolfinx.foundation import Foundation
 from fvk_dolfinx.geometry import (
     Circle,
     Geometry,
+    HoledGeometry,
     Polyline,
     Segment,
+    UnmeshedHoleError,
+    annulus,
     disc,
     from_gmsh,
     paper_plate,
@@ -44,6 +48,7 @@ from fvk_dolfinx.geometry import (
     rectangle,
     refine_geometry,
 )
+from fvk_dolfinx.loads import MembraneLoad
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate, SolveWarning
 from fvk_dolfinx.solvers.newton import NewtonError
@@ -62,11 +67,14 @@ __all__ = [
     "DislocationLoop",
     "EdgeDislocation",
     "FoldLine",
+    "Foundation",
     "FvKPlate",
     "FvKState",
     "Geometry",
+    "HoledGeometry",
     "Material",
     "Mobility",
+    "MembraneLoad",
     "NewtonError",
     "PlasticDensities",
     "Polyline",
@@ -78,9 +86,11 @@ __all__ = [
     "StretchingGrowth",
     "Trajectory",
     "TwistDisclination",
+    "UnmeshedHoleError",
     "WedgeDisclination",
     "adapt",
     "check_ensemble",
+    "annulus",
     "core_refinement",
     "defect_forces",
     "defect_lattice",

@@ -288,8 +288,10 @@ def check_point_terms(plate) -> None:
 def boundary_conditions(plate, pins: Sequence) -> tuple[list, int]:
     """The plate's Dirichlet conditions and its number of free Phi dofs (collective).
 
-    Phi = 0 on the whole boundary (``d_n Phi = 0`` is weak, in the forms), w = 0 on clamped
-    and simply supported edges and at the pins (mesh nodes). Raises
+    Phi = ``plate.airy_boundary`` (0 unless a membrane load is applied) on the outer boundary
+    (``d_n Phi`` is weak, in the forms), w = 0 on clamped
+    and simply supported edges and at the pins (mesh nodes); with holes
+    (:mod:`fvk_dolfinx.holes`) also w = 0 off the sheet, and Phi's followers are not free. Raises
     ValueError for a pin off the mesh's nodes or constraints that leave a rigid mode of w.
     """
     msh, W = plate.mesh, plate.W
@@ -298,7 +300,8 @@ def boundary_conditions(plate, pins: Sequence) -> tuple[list, int]:
     exterior = dolfinx.mesh.exterior_facet_indices(msh.topology)
     (V0, _), (V1, _) = plate.V
     airy_dofs = fem.locate_dofs_topological((W.sub(1), V1), fdim, exterior)
-    bcs = [fem.dirichletbc(fem.Function(V1), airy_dofs, W.sub(1))]
+    # Phi's values: plate.airy_boundary (zero, or an applied membrane load's, fvk_dolfinx.loads)
+    bcs = [fem.dirichletbc(plate.airy_boundary, airy_dofs, W.sub(1))]
     held = []  # the collapsed w dofs each condition on w fixes (for the rigid-mode check)
 
     supported = edge_facets(plate.geometry, plate.edge_kinds, ("clamped", "simply_supported"))
@@ -312,12 +315,17 @@ def boundary_conditions(plate, pins: Sequence) -> tuple[list, int]:
         bcs.append(fem.dirichletbc(fem.Function(V0), dofs, W.sub(0)))
         held.append(dofs[1])
 
-    _check_rigid_modes(plate, held, pins)
+    if plate.foundation is None:  # a foundation holds the rigid modes (fvk_dolfinx.foundation)
+        _check_rigid_modes(plate, held, pins)
+    if plate.holes is not None:  # --- holes hook: w = 0 off the sheet (no rigid-mode hold)
+        bcs.append(plate.holes.deflection_bc(plate))
 
     # Free Phi dofs: the Phi block of the Hessian is negative definite on them (docs/theory.md,
     # "Solving and stability").
     imap = V1.dofmap.index_map
     n_fixed = int(global_sum(plate.comm, np.count_nonzero(airy_dofs[1] < imap.size_local)))
+    if plate.holes is not None:  # --- holes hook: follower Phi dofs are not free
+        n_fixed += plate.holes.n_constrained
     return bcs, imap.size_global - n_fixed
 
 

@@ -17,6 +17,7 @@ from fvk_dolfinx import defects as df
 from fvk_dolfinx import geometry as g  # its builders by attribute (tests replace them)
 from fvk_dolfinx.cases.ensembles_table import build_ensembles
 from fvk_dolfinx.cases.schema import DEFECT_KEYS, CaseError, Checker, Lines
+from fvk_dolfinx.cases.substrate import build_foundation, build_membrane_load
 from fvk_dolfinx.cases.validate import Case, check_name, on_boundary_message
 from fvk_dolfinx.geometry.curves import Circle, Polyline, Segment
 from fvk_dolfinx.geometry.domain import BOUNDARY_TOL, paper_inputs
@@ -33,7 +34,7 @@ def build_geometry(case: Case, comm: MPI.Comm = MPI.COMM_WORLD):
     spec = case.geometry
     builder = spec["builder"]
     if builder == "msh":
-        geo = g.from_gmsh(comm, spec["path"])
+        geo = g.from_gmsh(comm, spec["path"], holes=spec.get("holes", ()))
         _check_names_against(case, geo)
         return geo
     # cored defects at named sites: the mesh resolves their cores by default (issue 16)
@@ -47,6 +48,10 @@ def build_geometry(case: Case, comm: MPI.Comm = MPI.COMM_WORLD):
     regions = {k: _region_spec(*v) for k, v in spec["regions"].items()}
     points = {**spec["points"], **_pin_points(case, spec["points"])}
     common.update(points=points, curves=curves, regions=regions)
+    if builder == "annulus":  # --- holes hook (fvk_dolfinx.geometry.annulus)
+        return g.annulus(comm, spec["inner_radius"], spec["outer_radius"],
+                         centre=spec["centre"], **common)
+    common["holes"] = {k: _region_spec(*v) for k, v in spec["holes"].items()} or None
     if builder == "rectangle":
         return g.rectangle(comm, corner=spec["corner"], size=spec["size"], **common)
     if builder == "disc":
@@ -101,6 +106,9 @@ def _check_names_against(case: Case, geo) -> None:
     for i, p in enumerate(case.pins):
         if isinstance(p, str):  # coordinates: checked against the vertices below
             check_name(ck, p, ("supports", "pins", i), "site", names)
+    region = (case.foundation or {}).get("region")
+    if isinstance(region, str) and geo.regions:  # the adhesion region (cases.substrate)
+        check_name(ck, region, ("foundation", "region"), "region", names)
     for key in case.edges:
         if key not in names["edges"]:
             ck.fail(("supports", "edges", key), f"unknown edge {key!r}; the mesh's edges are: "
@@ -178,4 +186,5 @@ def build_plate(case: Case, geometry, options_prefix: str = "fvk_case_", defects
     defects = build_defects(case) if defects is None else defects
     return FvKPlate(geometry, Material(**case.material), defects, edges=case.edges,
                     pins=pins, degree=s["degree"], beta=s["beta"], strength=s["strength"],
-                    options_prefix=options_prefix)
+                    options_prefix=options_prefix, foundation=build_foundation(case.foundation),
+                    membrane_load=build_membrane_load(case.membrane_load))

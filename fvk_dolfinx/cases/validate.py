@@ -47,6 +47,7 @@ from fvk_dolfinx.cases.schema import (
     type_name,
     typed_tables,
 )
+from fvk_dolfinx.cases.substrate import check_foundation, check_membrane_load
 from fvk_dolfinx.geometry.domain import boundary_tol, inside
 
 __all__ = ["Case", "check_name", "load_case", "on_boundary_message", "parse_case"]
@@ -89,6 +90,8 @@ class Case:
     refinement: dict | None = None  # [refinement] settings, or None
     ensembles: list[dict] = dataclasses.field(default_factory=list)  # [[ensembles]] tables
     dynamics: dict | None = None  # [dynamics] settings, or None
+    foundation: dict | None = None  # [foundation] (fvk_dolfinx.cases.substrate), or None
+    membrane_load: dict | None = None  # [membrane_load]: {"sxx", "syy", "sxy"}, or None
 
     @property
     def h(self) -> float | None:
@@ -174,7 +177,10 @@ def parse_case(data: dict, *, source: str = "<dict>", text: str | None = None,
     material = _check_material(ck, data.get("material", {}))
     defects = _check_defects(ck, data.get("defects", []), names)
     ensembles = check_ensembles(ck, data.get("ensembles", []), names, defects)
-    pins, edges = _check_supports(ck, data.get("supports", {}), names)
+    foundation = check_foundation(ck, data.get("foundation"), names, check_name)
+    membrane_load = check_membrane_load(ck, data.get("membrane_load"))
+    pins, edges = _check_supports(ck, data.get("supports", {}), names,
+                                  held=foundation is not None)
     solver = _check_solver(ck, data.get("solver", {}), names)
     output = _check_output(ck, data.get("output", {}))
     continuation = _check_continuation(ck, data.get("continuation"), solver)
@@ -186,7 +192,8 @@ def parse_case(data: dict, *, source: str = "<dict>", text: str | None = None,
                 figure=strings["figure"], claim=strings["claim"], geometry=geometry,
                 material=material, defects=defects, pins=pins, edges=edges, solver=solver,
                 output=output, continuation=continuation, source=source, names=names,
-                refinement=refinement, ensembles=ensembles, dynamics=dynamics)
+                refinement=refinement, foundation=foundation, membrane_load=membrane_load,
+                ensembles=ensembles, dynamics=dynamics)
 
 
 def _check_material(ck: Checker, data: Any) -> dict:
@@ -285,7 +292,9 @@ def on_boundary_message(kind: str, i: int, site: Any, xy: Sequence[float], d: fl
             "the plate (pins on the boundary are fine)")
 
 
-def _check_supports(ck: Checker, data: Any, names: dict | None) -> tuple[list, dict]:
+def _check_supports(ck: Checker, data: Any, names: dict | None,
+                    held: bool = False) -> tuple[list, dict]:
+    """[supports]; ``held``: a foundation holds w's rigid modes (no pins needed)."""
     path = ("supports",)
     data = ck.table(data, path, SUPPORT_KEYS)
     pins_raw = data.get("pins", [])
@@ -313,7 +322,7 @@ def _check_supports(ck: Checker, data: Any, names: dict | None) -> tuple[list, d
                 ck.fail(p, f"{kind!r} is not allowed; allowed: {', '.join(EDGE_KINDS)}")
                 continue
             edges[key] = kind
-    if isinstance(pins_raw, list) and names is not None and all(
+    if not held and isinstance(pins_raw, list) and names is not None and all(
             k == "free" for k in edges.values()) and len(pins) == len(pins_raw):
         xy = [names["points"][p] if isinstance(p, str) else p for p in pins]
         spans = len(xy) >= 3 and np.linalg.matrix_rank(

@@ -20,6 +20,7 @@ from fvk_dolfinx.geometry.curves import Circle, Segment
 from fvk_dolfinx.utils import point_segment_distances
 
 __all__ = [
+    "ANNULUS_EDGES",
     "BOUNDARY_TOL",
     "BULK",
     "DISC_EDGE",
@@ -40,6 +41,7 @@ __all__ = [
 BULK = "bulk"  # the region of the cells in no named region
 RECTANGLE_EDGES = ("bottom", "right", "top", "left")
 DISC_EDGE = "boundary"
+ANNULUS_EDGES = ("outer", "inner")  # the annulus's edges: the outer circle, the hole's edge
 GRADING = 2.0  # width of the size transition of a refined zone, per unit of size difference
 BOUNDARY_TOL = 1e-8  # relative to the domain's diameter: closer to the boundary is "on" it
 
@@ -161,7 +163,7 @@ class DiscDomain:
 
     def edge_lengths(self) -> dict[str, float]:
         """Edge name -> length (the circumference)."""
-        return {DISC_EDGE: 2.0 * math.pi * self.radius}
+        return {self.edge_names[0]: 2.0 * math.pi * self.radius}
 
     def signed_distance(self, xy: Sequence[float]) -> float:
         """Distance from ``xy`` to the circle: > 0 inside, < 0 outside."""
@@ -169,8 +171,8 @@ class DiscDomain:
                                         float(xy[1]) - self.centre[1])
 
     def edge_of(self, x: Sequence[float]) -> str:
-        """The one edge."""
-        return DISC_EDGE
+        """The one edge ("boundary", or the name given: the annulus's "outer")."""
+        return self.edge_names[0]
 
     def describe(self) -> str:
         """The shape in words, for messages."""
