@@ -5,6 +5,7 @@ from importlib.metadata import PackageNotFoundError, version
 from fvk_dolfinx import compat  # noqa: F401  (first: refuses an unsupported DOLFINx at once)
 from fvk_dolfinx.analysis.adaptivity import adapt
 from fvk_dolfinx.analysis.deflated_continuation import deflated_continuation
+from fvk_dolfinx.analysis.dynamics import Mobility, evolve_defects
 from fvk_dolfinx.analysis.forces import defect_forces
 from fvk_dolfinx.analysis.geometric_potential import (
     GaussianBump,
@@ -14,6 +15,7 @@ from fvk_dolfinx.analysis.geometric_potential import (
 from fvk_dolfinx.analysis.relaxation import relax_defects
 from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.analysis.symmetry import soft_spectrum
+from fvk_dolfinx.analysis.trajectory import Trajectory
 from fvk_dolfinx.defects import (
     BendingGrowth,
     DisclinationDensity,
@@ -28,6 +30,13 @@ from fvk_dolfinx.defects import (
     TwistDisclination,
     WedgeDisclination,
     core_refinement,
+)
+from fvk_dolfinx.ensembles import (
+    check_ensemble,
+    defect_lattice,
+    dislocation_dipole,
+    dislocation_wall,
+    random_dislocations,
 )
 from fvk_dolfinx.foundation import Foundation
 from fvk_dolfinx.geometry import (
@@ -71,6 +80,7 @@ __all__ = [
     "Geometry",
     "HoledGeometry",
     "Material",
+    "Mobility",
     "MembraneLoad",
     "NewtonError",
     "PlasticDensities",
@@ -82,24 +92,31 @@ __all__ = [
     "SoftSpectrum",
     "SolveWarning",
     "StretchingGrowth",
+    "Trajectory",
     "TwistDisclination",
     "UnmeshedHoleError",
     "WedgeDisclination",
-    "__version__",
     "adapt",
+    "check_ensemble",
     "annulus",
     "core_refinement",
     "defect_forces",
+    "defect_lattice",
     "deflated_continuation",
     "disc",
     "disclination_potential",
+    "dislocation_dipole",
     "dislocation_potential",
+    "dislocation_wall",
+    "evolve_defects",
     "find_stable_state",
     "from_gmsh",
     "paper_plate",
     "polygon",
+    "random_dislocations",
     "rectangle",
     "refine_geometry",
     "relax_defects",
     "soft_spectrum",
+    "__version__",
 ]

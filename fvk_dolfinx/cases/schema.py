@@ -28,7 +28,10 @@ The schema (every table but ``[geometry]``, ``[material]`` and ``[supports]`` is
                       max_cells (2e6): the largest estimated cell count
                                    (cases.geometry_table.estimate_cells)
     [material]        E, D, nu (default 0.3)
-    [[defects]]       type = one of DEFECT_TYPES, with its keys (see DEFECT_KEYS)
+    [[defects]]       type = one of DEFECT_TYPES, with its keys (see DEFECT_KEYS); point
+                      defects take a name
+    [[ensembles]]     type = "wall" | "dipole" | "lattice" | "random", with its keys
+                      (fvk_dolfinx.cases.ensembles_table: ENSEMBLE_KEYS)
     [supports]        pins = [point name or [x, y], ...]; edges = { EDGE = "free" |
                       "clamped" | "simply_supported" }
     [solver]          degree (2), beta, strength (1.0), initial = "deflation" | "search"
@@ -100,6 +103,7 @@ __all__ = [
     "dotted",
     "eval_number",
     "type_name",
+    "typed_tables",
 ]
 
 
@@ -126,8 +130,8 @@ MAX_CELLS = 2_000_000  # default limit of the estimated cell count ([geometry] m
 # of side h has area sqrt(3)/4 h^2); see estimate_cells for how close that is
 CELLS_PER_H2 = 4.0 / math.sqrt(3.0)
 
-TABLES = ("case", "geometry", "material", "defects", "supports", "solver", "output",
-          "continuation", "refinement", "foundation", "membrane_load")
+TABLES = ("case", "geometry", "material", "defects", "ensembles", "supports", "solver",
+          "output", "continuation", "refinement", "foundation", "membrane_load", "dynamics")
 CASE_KEYS = ("name", "title", "description", "figure", "claim")
 GEOMETRY_KEYS = {
     "paper_plate": ("builder", "case", "h", "refine", "order", "max_cells"),
@@ -149,12 +153,14 @@ OUTPUT_KEYS = ("fields", "pictures", "format", "probe_radius")
 CONTINUATION_KEYS = ("start", "target", "ds", "ds_max", "max_steps", "switch_branch")
 REFINEMENT_KEYS = ("indicator", "steps", "fraction", "max_dofs")
 
-# defect type -> {key: (kind, required)}; kinds: site, curve, region, number, vector
+# defect type -> {key: (kind, required)}; kinds: site, curve, region, number, vector,
+# positive, name
 DEFECT_KEYS: dict[str, dict[str, tuple[str, bool]]] = {
     "wedge_disclination": {"site": ("site", True), "angle": ("number", False),
-                           "s": ("number", False), "core_radius": ("positive", False)},
+                           "s": ("number", False), "core_radius": ("positive", False),
+                           "name": ("name", False)},
     "edge_dislocation": {"site": ("site", True), "burgers": ("vector", True),
-                         "core_radius": ("positive", False)},
+                         "core_radius": ("positive", False), "name": ("name", False)},
     "dislocation_line": {"curve": ("curve", True), "burgers": ("vector", True),
                          "tangent": ("vector", True)},
     "dislocation_loop": {"curve": ("closed_curve", True), "b": ("number", True)},
@@ -375,3 +381,24 @@ class Checker:
 def type_name(value: Any) -> str:
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
             list: "a list", dict: "a table"}.get(type(value), type(value).__name__)
+
+
+def typed_tables(ck: Checker, data: Any, table: str, keys: dict, what: str = "") -> list:
+    """The entries of an array of tables ``[[table]]`` whose ``type`` is one of ``keys``:
+    ``(i, path, entry, type, its key spec)`` for each, their unknown keys reported; problems
+    (not an array, not a table, an unknown type) go to ``ck``."""
+    if not isinstance(data, list):
+        ck.fail((table,), f"must be an array of tables [[{table}]], got " + type_name(data))
+        return []
+    out = []
+    for i, d in enumerate(data):
+        path = (table, i)
+        if not isinstance(d, dict):
+            ck.fail(path, f"must be a table, got {type_name(d)}")
+            continue
+        kind = ck.string(d, path, "type", required=True, choices=tuple(keys))
+        if kind is None:
+            continue
+        ck.table(d, path, ("type",) + tuple(keys[kind]), f" for a {kind}{what}")
+        out.append((i, path, d, kind, keys[kind]))
+    return out

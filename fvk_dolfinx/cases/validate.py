@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 
 from fvk_dolfinx.analysis.adaptivity import INDICATORS
+from fvk_dolfinx.cases.dynamics_table import check_dynamics
+from fvk_dolfinx.cases.ensembles_table import check_ensembles
 from fvk_dolfinx.cases.geometry_table import (
     check_cells,
     check_geometry,
@@ -31,7 +33,6 @@ from fvk_dolfinx.cases.schema import (
     CASE_KEYS,
     CONTINUATION_KEYS,
     DEFECT_KEYS,
-    DEFECT_TYPES,
     EDGE_KINDS,
     INITIAL,
     MATERIAL_KEYS,
@@ -44,6 +45,7 @@ from fvk_dolfinx.cases.schema import (
     Checker,
     Lines,
     type_name,
+    typed_tables,
 )
 from fvk_dolfinx.cases.substrate import check_foundation, check_membrane_load
 from fvk_dolfinx.geometry.domain import boundary_tol, inside
@@ -60,6 +62,8 @@ class Case:
         geometry: builder name and its arguments (numbers and names checked).
         material: ``{"E", "D", "nu"}``.
         defects: one dict per defect, ``type`` plus its keys (numbers evaluated).
+        ensembles: one dict per ``[[ensembles]]`` table (cases.ensembles_table).
+        dynamics: the ``[dynamics]`` settings (cases.dynamics_table), or None.
         pins, edges: the supports.
         solver, output: settings with defaults filled in.
         continuation: settings, or None.
@@ -84,6 +88,8 @@ class Case:
     source: str = "<dict>"
     names: dict | None = None
     refinement: dict | None = None  # [refinement] settings, or None
+    ensembles: list[dict] = dataclasses.field(default_factory=list)  # [[ensembles]] tables
+    dynamics: dict | None = None  # [dynamics] settings, or None
     foundation: dict | None = None  # [foundation] (fvk_dolfinx.cases.substrate), or None
     membrane_load: dict | None = None  # [membrane_load]: {"sxx", "syy", "sxy"}, or None
 
@@ -170,6 +176,7 @@ def parse_case(data: dict, *, source: str = "<dict>", text: str | None = None,
     geometry, names = check_geometry(ck, data.get("geometry", {}), pathlib.Path(base))
     material = _check_material(ck, data.get("material", {}))
     defects = _check_defects(ck, data.get("defects", []), names)
+    ensembles = check_ensembles(ck, data.get("ensembles", []), names, defects)
     foundation = check_foundation(ck, data.get("foundation"), names, check_name)
     membrane_load = check_membrane_load(ck, data.get("membrane_load"))
     pins, edges = _check_supports(ck, data.get("supports", {}), names,
@@ -178,13 +185,15 @@ def parse_case(data: dict, *, source: str = "<dict>", text: str | None = None,
     output = _check_output(ck, data.get("output", {}))
     continuation = _check_continuation(ck, data.get("continuation"), solver)
     refinement = _check_refinement(ck, data.get("refinement"))
+    dynamics = check_dynamics(ck, data.get("dynamics"), continuation is not None)
     if ck.problems:
         raise CaseError(ck.problems, source)
     return Case(name=name, title=strings["title"] or name, description=strings["description"],
                 figure=strings["figure"], claim=strings["claim"], geometry=geometry,
                 material=material, defects=defects, pins=pins, edges=edges, solver=solver,
                 output=output, continuation=continuation, source=source, names=names,
-                refinement=refinement, foundation=foundation, membrane_load=membrane_load)
+                refinement=refinement, foundation=foundation, membrane_load=membrane_load,
+                ensembles=ensembles, dynamics=dynamics)
 
 
 def _check_material(ck: Checker, data: Any) -> dict:
@@ -230,20 +239,8 @@ def check_name(ck: Checker, value: Any, path: tuple, kind: str, names: dict | No
 
 
 def _check_defects(ck: Checker, data: Any, names: dict | None) -> list[dict]:
-    if not isinstance(data, list):
-        ck.fail(("defects",), "must be an array of tables [[defects]], got " + type_name(data))
-        return []
     out = []
-    for i, d in enumerate(data):
-        path = ("defects", i)
-        if not isinstance(d, dict):
-            ck.fail(path, f"must be a table, got {type_name(d)}")
-            continue
-        kind = ck.string(d, path, "type", required=True, choices=DEFECT_TYPES)
-        if kind is None:
-            continue
-        spec = DEFECT_KEYS[kind]
-        ck.table(d, path, ("type",) + tuple(spec), f" for a {kind}")
+    for i, path, d, kind, spec in typed_tables(ck, data, "defects", DEFECT_KEYS):
         item: dict[str, Any] = {"type": kind}
         for key, (k, required) in spec.items():
             p = path + (key,)
@@ -258,6 +255,8 @@ def _check_defects(ck: Checker, data: Any, names: dict | None) -> list[dict]:
                 item[key] = ck.point(d[key], p)
             elif k == "positive":
                 item[key] = ck.number(d, path, key, low=0.0, low_open=True)
+            elif k == "name":
+                item[key] = ck.string(d, path, key)
             else:
                 item[key] = ck.number(d, path, key)
         if kind == "wedge_disclination":
