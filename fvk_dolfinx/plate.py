@@ -104,6 +104,18 @@ def _as_pins(pins) -> tuple:
     return tuple(pins)
 
 
+def _defect_list(defects) -> tuple:
+    """The plate's sources as a tuple: None is none, a single defect a list of one."""
+    if defects is None:
+        return ()
+    if isinstance(defects, Defect):
+        return (defects,)
+    if isinstance(defects, (str, bytes, dict)) or not hasattr(defects, "__iter__"):
+        raise TypeError(f"defects = {defects!r} is not allowed: give a list of objects of "
+                        "fvk_dolfinx.defects (or None for none)")
+    return tuple(defects)
+
+
 def _check_arguments(geometry, material, defects, degree, beta) -> float:
     """Refuse arguments FvKPlate cannot use; the penalty beta (its default ``2 degree^2``)."""
     if not isinstance(material, Material):
@@ -211,12 +223,13 @@ class FvKPlate:
     ):
         if isinstance(geometry, dolfinx.mesh.Mesh):
             geometry = supports.MeshGeometry(geometry)
+        defects = _defect_list(defects)
         beta = _check_arguments(geometry, material, defects, degree, beta)
         self.geometry = geometry
         self.mesh = geometry.mesh
         self.comm = self.mesh.comm
         self.material = material
-        self.defects = tuple(defects)
+        self.defects = defects
         self.degree = int(degree)
         self.beta = float(beta)
         self.options_prefix = options_prefix

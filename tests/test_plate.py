@@ -340,6 +340,20 @@ def test_pins_none_means_no_pins(square_centre):
             FvKPlate(square_centre, mat, defects, pins=lone)
 
 
+def test_defects_none_or_one_defect(square_centre):
+    """Issue 25: ``defects=None`` is no defects (it raised a raw TypeError from tuple(None)),
+    a lone defect is a list of one (the same solve); a string, a number or a dict is refused
+    naming the value."""
+    mat = Material(40, 0.01)
+    assert FvKPlate(square_centre, mat, None, pins=CORNERS3).defects == ()
+    d = WedgeDisclination("centre", 0.1)
+    one, listed = (FvKPlate(square_centre, mat, x, pins=CORNERS3) for x in (d, [d]))
+    assert one.defects == listed.defects == (d,)
+    for bad in ("disclination", 3, {"kind": "wedge"}):
+        with pytest.raises(TypeError, match=r"defects = .* is not allowed: give a list of "):
+            FvKPlate(square_centre, mat, bad, pins=CORNERS3)
+
+
 def test_newton_failure_keeps_last_good_state(square_centre):
     """Too few iterations: NewtonError names the reason, iteration and residual; the plate's
     state is put back to the initial guess."""
