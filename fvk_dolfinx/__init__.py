@@ -13,6 +13,13 @@ from fvk_dolfinx.analysis.geometric_potential import (
 )
 from fvk_dolfinx.analysis.relaxation import relax_defects
 from fvk_dolfinx.analysis.search import find_stable_state
+from fvk_dolfinx.analysis.unbinding import (
+    CriticalBump,
+    critical_aspect_ratio,
+    dipole_burgers,
+    dipole_energy,
+    dipole_force,
+)
 from fvk_dolfinx.defects import (
     BendingGrowth,
     DisclinationDensity,
@@ -58,6 +65,7 @@ except PackageNotFoundError:  # running from a checkout (PYTHONPATH)
 __all__ = [
     "BendingGrowth",
     "Circle",
+    "CriticalBump",
     "DisclinationDensity",
     "DislocationLine",
     "DislocationLoop",
@@ -87,8 +95,12 @@ __all__ = [
     "adapt",
     "annulus",
     "core_refinement",
+    "critical_aspect_ratio",
     "defect_forces",
     "deflated_continuation",
+    "dipole_burgers",
+    "dipole_energy",
+    "dipole_force",
     "disc",
     "disclination_potential",
     "dislocation_potential",

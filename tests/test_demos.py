@@ -158,3 +158,23 @@ def test_demo_bump_disclination(mpi_tmp_path):
     for p in (cone, saddle):
         assert p["max_diff_to_potential"] < 0.02 * abs(p["potential_change"])
     assert (out / "bump_disclination.png").exists()
+
+
+@pytest.mark.slow
+def test_demo_dipole_unbinding(mpi_tmp_path):
+    """A dislocation dipole on bumps below and above the critical aspect ratio (h = 0.06, three
+    relaxation steps, ~35 s serial): alpha_c lies between the two; below it the pair closes
+    (the collision event at the third step), above it the pair started at d = 0.3 separates;
+    the forces along the paths within 4 % of the flat pair's |F_0| of the theory (measured
+    2.5 %, the annuli 3-4 cells wide) and Pi's change within 3 % of the theory's E(d)
+    (measured 0.1 % and 1.7 % at the full run)."""
+    out = mpi_tmp_path / "unbinding"
+    s = run_demo("demo_dipole_unbinding", out, "--steps", "3")
+    below, above = s["paths"]["0.14"], s["paths"]["0.22"]
+    assert 0.14 < s["alpha_c"] < 0.22
+    assert below["reason"] == "collision" and below["separations"][-1] < 0.2
+    assert above["separations"][-1] > above["separations"][0] + 0.1
+    for p in (below, above):
+        assert p["max_force_diff"] < 0.04
+        assert abs(p["pi_change"] - p["theory_change"]) < 0.03 * abs(p["theory_change"])
+    assert (out / "dipole_unbinding.png").exists()
