@@ -12,7 +12,8 @@ The package: Dirac dislocations at (+-d/2, 0) on a sheet held by a stiff foundat
 (k = 1e4, E = 1, D = 1e-3) to the bump at alpha = 0.9 and 1.1 alpha_c, d = 0.26, d*, 0.38: the
 annulus force (foundation terms included) against F(d), the sign change of the pair's force
 between the two aspect ratios, and the critical alpha at d* where the computed force vanishes
-(it is linear in alpha^2, K_f being quadratic in the height) against the theory's.
+(it is linear in alpha^2, K_f being quadratic in the height) against the theory's; the pair
+with its Burgers vectors along the line feels no bump force along it, only across it.
 """
 
 import math
@@ -26,7 +27,7 @@ from dolfinx import fem
 from test_forces import pair_force_disc
 
 from fvk_dolfinx.analysis.forces import background_state, defect_forces
-from fvk_dolfinx.analysis.geometric_potential import GaussianBump
+from fvk_dolfinx.analysis.geometric_potential import GaussianBump, axisymmetric_clamped_solution
 from fvk_dolfinx.analysis.unbinding import (
     critical_aspect_ratio,
     dipole_burgers,
@@ -145,11 +146,16 @@ def dipole_plate(geometry, d, alpha, prefix="unbinding_"):
 
 
 @pytest.fixture(scope="module")
-def computed(comm):
-    """The annulus forces on both dislocations for each (alpha factor, d): P2, h = 0.06, 0.013
-    within 0.35 of the top (the annuli, r2 = 0.4 d, are 4-5 cells wide)."""
-    geometry = disc(comm, radius=1.0, h=0.06, points={"top": (0.0, 0.0)},
-                    refine={"top": (0.013, 0.35)})
+def geometry(comm):
+    """P2 on h = 0.06, 0.013 within 0.35 of the top (the annuli, r2 = 0.4 d, are 4-5 cells
+    wide)."""
+    return disc(comm, radius=1.0, h=0.06, points={"top": (0.0, 0.0)},
+                refine={"top": (0.013, 0.35)})
+
+
+@pytest.fixture(scope="module")
+def computed(geometry):
+    """The annulus forces on both dislocations for each (alpha factor, d)."""
     out = {}
     for factor in FACTORS:
         background = None
@@ -161,6 +167,7 @@ def computed(comm):
             fa, fb = defect_forces(state, background=background)
             out[factor, d] = (np.array(fa["force"]), np.array(fb["force"]))
             plate.destroy()
+        background.plate.destroy()  # its PETSc objects freed now, on every rank
     return out
 
 
@@ -202,6 +209,33 @@ def test_sign_change_at_the_critical_aspect_ratio(computed, comm):
     assert abs(alpha_fe / CRIT.alpha - 1) < 0.01
 
 
+def test_glide_separated_pair(geometry, comm):
+    """The same pair with its Burgers vectors along the line, (-+b, 0) (glide separation), on
+    the bump of 1.1 alpha_c at d*: the bump adds nothing along the line (p . grad u = 0 there,
+    section 6), so F_x is the flat disc's (test_forces' exact pair force; the climb-separated
+    pair's bump term is 1.2 |F_0| here) within 2 % (measured 0.8 %); the bump's force is across
+    the line, along p, ``-2E Hess u p = 2E b u'(r)/r e2`` at r = d/2 (the flat pair has none),
+    within 2 % (measured 0.3 %)."""
+    d = CRIT.separation
+    pair = [EdgeDislocation((d / 2, 0.0), (-B, 0.0)), EdgeDislocation((-d / 2, 0.0), (B, 0.0))]
+    plate = FvKPlate(geometry, Material(E, D), pair,
+                     foundation=bump_foundation(geometry.mesh, 1.1 * CRIT.alpha),
+                     options_prefix="unbinding_glide_")
+    state = plate.solve(snes_options=SNES)
+    background = background_state(plate, initial=state)
+    fa = np.array(defect_forces(state, background=background)[0]["force"])
+    plate.destroy()
+    background.plate.destroy()
+    flat = pair_force_disc((d / 2, 0.0), (-B, 0.0), (-d / 2, 0.0), (B, 0.0))
+    r, _, du, _ = axisymmetric_clamped_solution(bump(1.1 * CRIT.alpha).curvature_radial)
+    across = 2 * E * B * np.interp(d / 2, r, du) / (d / 2)
+    say(comm, f"\n[glide pair] F_a {fa.tolist()}; flat disc F_x {flat[0]:.5e} "
+        f"({fa[0] / flat[0] - 1:+.2e}); bump across the line {across:.5e} "
+        f"({fa[1] / across - 1:+.2e})")
+    assert abs(fa[0] - flat[0]) < 0.02 * abs(flat[0])
+    assert abs(fa[1] - across) < 0.02 * abs(across)
+
+
 def test_two_ranks_equal_serial(comm):
     """The dipole's forces at d*, 1.1 alpha_c on COMM_WORLD and on COMM_SELF (a coarse mesh)
     agree to 1e-7 of their size."""
@@ -210,7 +244,7 @@ def test_two_ranks_equal_serial(comm):
         geometry = disc(c, radius=1.0, h=0.1, points={"top": (0.0, 0.0)},
                         refine={"top": (0.025, 0.3)})
         plate = dipole_plate(geometry, CRIT.separation, 1.1 * CRIT.alpha,
-                             prefix="unbinding_ranks_")
+                             prefix=f"unbinding_ranks_{c.size}_")
         state = plate.solve(snes_options=SNES)
         out.append(np.array([f["force"] for f in defect_forces(state)]))
         plate.destroy()
