@@ -16,6 +16,13 @@ from fvk_dolfinx.analysis.relaxation import relax_defects
 from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.analysis.symmetry import soft_spectrum
 from fvk_dolfinx.analysis.trajectory import Trajectory
+from fvk_dolfinx.analysis.unbinding import (
+    CriticalBump,
+    critical_aspect_ratio,
+    dipole_burgers,
+    dipole_energy,
+    dipole_force,
+)
 from fvk_dolfinx.defects import (
     BendingGrowth,
     DisclinationDensity,
@@ -68,6 +75,7 @@ except PackageNotFoundError:  # running from a checkout (PYTHONPATH)
 __all__ = [
     "BendingGrowth",
     "Circle",
+    "CriticalBump",
     "DisclinationDensity",
     "DislocationLine",
     "DislocationLoop",
@@ -100,9 +108,13 @@ __all__ = [
     "check_ensemble",
     "annulus",
     "core_refinement",
+    "critical_aspect_ratio",
     "defect_forces",
     "defect_lattice",
     "deflated_continuation",
+    "dipole_burgers",
+    "dipole_energy",
+    "dipole_force",
     "disc",
     "disclination_potential",
     "dislocation_dipole",
