@@ -2,7 +2,8 @@
 #   docker build -t fvk_dolfinx .                                   Debian 13, DOLFINx 0.9
 #   docker build --build-arg SUITE=sid -t fvk_dolfinx:sid .         Debian unstable, DOLFINx 0.11
 #   docker run --rm -v "$PWD/output:/opt/fvk_dolfinx/demos/output" fvk_dolfinx
-#   docker run --rm fvk_dolfinx ./fvk-env tests/run_all.sh
+#   docker run --rm fvk_dolfinx ./fvk-env tests/run_all.sh          the fast tier (README "Tests")
+#   docker run --rm fvk_dolfinx ./fvk-env tests/run_all.sh --slow   the slow tier
 ARG SUITE=trixie
 FROM debian:${SUITE}
 ARG SUITE

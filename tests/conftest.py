@@ -1,19 +1,97 @@
 import gc
+import os
 import pathlib
+import resource
 import shutil
+import signal
+import sys
 import tempfile
+import threading
+import time
 
 from mpi4py import MPI
 
 import pytest
 
+try:
+    import pytest_timeout
+except ImportError:  # then no time limits (tests/run_all.sh says so)
+    pytest_timeout = None
 
+# Per-test time limits (pyproject.toml: `timeout`; pytest_timeout_set_timer below): a test of
+# the slow tier gets this many times the limit.
+SLOW_TIMEOUT_FACTOR = 3
+# Waiting for another process's compilation of the same form (FFCx's lock: the first process
+# creates the module's .c file, the others wait for its .c.cached) gives up after DOLFINx's JIT
+# "timeout", 10 s by default: less than one compilation may take on a loaded machine when the
+# two pytest workers need the same form at once (measured: 1.5 s CPU per form module, at load 7
+# 4-5 s of wall time). A compilation killed less than JIT_STALE_S ago costs each process that
+# needs its form this long before FFCx's "JIT compilation timed out" error names the file.
+JIT_WAIT_S = 120
+# A .c file without its .c.cached this much older than now is a compilation that was killed
+# (no compilation takes minutes): it is set aside as FFCx does with a failed one (.c.failed),
+# else every process that needs the form waits JIT_WAIT_S for it and then fails.
+JIT_STALE_S = 900
+# The suite's forms compile at -O1 instead of DOLFINx's -O2: on a fresh machine compiling them
+# is most of the suite's time. Measured on the fast tier of test_plate.py and
+# test_closed_forms.py (106 form modules; docs/PERFORMANCE.md, "Test suite"): 118 s CPU cold and
+# 22 s warm at -O1, 182 s and 25 s at -O2, 128 s and 49 s at -O0 (slow kernels). The same
+# arithmetic (no fast-math), other cache entries than the demos' (-O2).
+JIT_COMPILE_ARGS = ["-O1", "-g0"]
+
+
+def _prepare_jit_cache() -> list[str]:
+    """Raise the JIT wait, compile at -O1; set killed compilations aside (their names)."""
+    try:
+        from dolfinx import jit
+    except ImportError:  # the tests that need dolfinx say so themselves
+        return []
+    defaults = jit.DOLFINX_DEFAULT_JIT_OPTIONS
+    defaults["timeout"] = (max(defaults["timeout"][0], JIT_WAIT_S), defaults["timeout"][1])
+    defaults["cffi_extra_compile_args"] = (JIT_COMPILE_ARGS,
+                                           defaults["cffi_extra_compile_args"][1])
+    if os.environ.get("PYTEST_XDIST_WORKER") or MPI.COMM_WORLD.rank != 0:
+        return []  # the controller, or rank 0, does it once
+    stale = []
+    for c_file in pathlib.Path(jit.get_options()["cache_dir"]).glob("*.c"):
+        try:
+            if not c_file.with_suffix(".c.cached").exists() and \
+                    time.time() - c_file.stat().st_mtime > JIT_STALE_S:
+                os.replace(c_file, c_file.with_suffix(".c.failed"))
+                stale.append(c_file.name)
+        except OSError:  # done by another process meanwhile
+            pass
+    return stale
+
+
+_STALE_JIT = _prepare_jit_cache()
+
+
+def pytest_sessionstart(session):
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    if _STALE_JIT and reporter:
+        reporter.write_line(f"JIT cache: {len(_STALE_JIT)} compilation(s) killed earlier set "
+                            f"aside (.c -> .c.failed): {', '.join(_STALE_JIT)}")
+
+
+@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     """Tests marked `serial` run on one rank only; under mpirun they are skipped, visibly.
 
     Mesh-convergence studies (`convergence`) also run in the serial pass only: the 2-rank pass
-    checks parallel results against serial ones, not rates again.
+    checks parallel results against serial ones, not rates again; they belong to the slow tier.
+
+    With pytest-xdist (`-n 2 --dist loadgroup`, tests/run_all.sh) tests go to the workers one by
+    one, except that the tests using one module-scoped fixture (a plate built once for the
+    file) stay together on one worker (`xdist_group`), so that the fixture is built once.
     """
+    xdist = config.pluginmanager.hasplugin("xdist")
+    for item in items:
+        if "convergence" in item.keywords:
+            item.add_marker(pytest.mark.slow)
+        if xdist and item.get_closest_marker("xdist_group") is None and \
+                _uses_module_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
     if MPI.COMM_WORLD.size > 1:
         skip = pytest.mark.skip(reason="serial test (runs in the serial pass)")
         skip_rate = pytest.mark.skip(reason="convergence study (runs in the serial pass)")
@@ -22,6 +100,122 @@ def pytest_collection_modifyitems(config, items):
                 item.add_marker(skip)
             elif "convergence" in item.keywords:
                 item.add_marker(skip_rate)
+
+
+def _uses_module_fixture(item) -> bool:
+    """Whether the test uses a fixture of the test suite's own (not pytest's or a plugin's,
+    whose `baseid` is empty) with a scope wider than one test."""
+    info = getattr(item, "_fixtureinfo", None)  # pytest keeps no public record of the scopes
+    if info is None:
+        return False
+    return any(d.scope not in ("function", "class") and d.baseid
+               for name in item.fixturenames for d in info.name2fixturedefs.get(name, ()))
+
+
+@pytest.hookimpl(optionalhook=True, tryfirst=True)
+def pytest_timeout_set_timer(item, settings):
+    """The per-test time limit (pytest-timeout; 3 times longer in the slow tier).
+
+    One rank (the serial pass, also in a pytest-xdist worker): at the limit SIGALRM fails the
+    test with a message (its traceback shows where it was), and the pass goes on. A test that
+    does not come back to Python within TIMEOUT_GRACE_S after that (stuck in C) is named on
+    stderr, its stacks are dumped and its process exits; in an xdist worker it first interrupts
+    the whole pass (SIGINT to the controller), since pytest-xdist 3.6 hangs when it replaces a
+    crashed worker under --dist loadgroup (pytest-dev/pytest-xdist#1323). Under mpirun (a rank
+    may wait in a collective, in C): that exit at the limit itself, which ends the pass.
+    """
+    timeout = settings.timeout
+    if "slow" in item.keywords and item.get_closest_marker("timeout") is None:
+        timeout *= SLOW_TIMEOUT_FACTOR
+    if not timeout:
+        return True
+    main = threading.current_thread() is threading.main_thread()
+    use_signal = MPI.COMM_WORLD.size == 1 and main
+    if use_signal:
+        def expired(signum, frame):
+            __tracebackhide__ = True
+            pytest.fail(f"Timeout: ran longer than {timeout:.0f} s ({_RAISE_LIMIT})")
+
+        signal.signal(signal.SIGALRM, expired)
+        signal.setitimer(signal.ITIMER_REAL, timeout)
+    stuck = threading.Timer(timeout + TIMEOUT_GRACE_S if use_signal else timeout,
+                            _end_stuck_test, (item, settings, timeout))
+    stuck.name = f"timeout {item.nodeid}"
+    stuck.daemon = True
+    stuck.start()
+
+    def cancel():
+        if use_signal:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        stuck.cancel()
+        stuck.join()
+
+    item.cancel_timeout = cancel
+    return True
+
+
+_RAISE_LIMIT = "the pytest argument --timeout SECONDS sets another limit, 0 none"
+# How long a test that ran past its limit may stay out of Python before its process is ended.
+TIMEOUT_GRACE_S = 120
+
+
+def _end_stuck_test(item, settings, timeout):
+    """Name the test on stderr, dump its stacks (pytest-timeout) and end the process."""
+    capture = item.config.pluginmanager.getplugin("capturemanager")
+    if capture:
+        capture.suspend_global_capture(item)
+    rank = f" on rank {MPI.COMM_WORLD.rank}" if MPI.COMM_WORLD.size > 1 else ""
+    sys.stderr.write(f"\n== TIMEOUT: {item.nodeid} ran longer than {timeout:.0f} s{rank} and "
+                     f"does not return ({_RAISE_LIMIT}); its stacks follow, then this pass "
+                     "ends\n")
+    sys.stderr.flush()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        os.kill(os.getppid(), signal.SIGINT)  # the xdist controller: end the pass
+    pytest_timeout.timeout_timer(item, settings)
+
+
+def pytest_addoption(parser):
+    parser.addoption("--cpu-durations", type=int, default=None, metavar="N",
+                     help="list the N tests that used most CPU time (setup, call and "
+                          "teardown; the test's process and the children it waited for): "
+                          "unlike --durations, hardly changed by other jobs on the machine")
+
+
+def _cpu_seconds() -> float:
+    own, children = (resource.getrusage(w) for w in (resource.RUSAGE_SELF,
+                                                      resource.RUSAGE_CHILDREN))
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    item.cpu_start = _cpu_seconds()
+    return (yield)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_teardown(item, nextitem):
+    try:
+        return (yield)
+    finally:  # the teardown report (made next) carries the test's CPU time, also from a worker
+        item.user_properties.append(("cpu_s", _cpu_seconds() - item.cpu_start))
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    count = config.getoption("cpu_durations")
+    if count is None:
+        return
+    seconds = {r.nodeid: dict(r.user_properties)["cpu_s"]
+               for reports in terminalreporter.stats.values() for r in reports
+               if getattr(r, "when", None) == "teardown" and
+               "cpu_s" in dict(getattr(r, "user_properties", ()))}
+    ranked = sorted(seconds.items(), key=lambda kv: -kv[1])
+    total = sum(seconds.values())
+    terminalreporter.write_sep("=", f"CPU time of the {count or 'all'} costliest tests "
+                                    f"(all {len(seconds)}: {total:.1f} s)")
+    for nodeid, cpu in ranked[:count or None]:
+        terminalreporter.write_line(f"{cpu:8.2f}s  {nodeid}")
 
 
 @pytest.fixture

@@ -206,6 +206,7 @@ def edge1_peak():
     return steps[-1].state.peak_deflection()[0]
 
 
+@pytest.mark.slow
 def test_goal_estimate_predicts_the_error_of_max_deflection(comm, edge1_peak):
     """The dual-weighted residual of max|w| on edge1's buckled state is the error itself, sign
     included: within 10 % of (reference - max|w|_h) for P2 at h 0.1 and P3 at h 0.2 (measured
@@ -223,6 +224,7 @@ def test_goal_estimate_predicts_the_error_of_max_deflection(comm, edge1_peak):
         plate.destroy()
 
 
+@pytest.mark.slow
 def test_goal_adaptive_rate_on_edge1(comm, edge1_peak):
     """Goal-oriented P3 adaptivity for max|w| on edge1 (from h 0.2): the bound sum_K |eta_K|
     falls like N^-2 (P3's optimal order for a point value, h^2 x h^2: slope over the last
@@ -305,6 +307,7 @@ def test_case_refinement_table(comm, mpi_tmp_path):
     assert rows[2]["eta"] < rows[0]["eta"]
 
 
+@pytest.mark.slow
 @pytest.mark.serial
 def test_shipped_goal_adaptive_case(tmp_path, edge1_peak):
     """cases/edge1_adaptive.toml (P3 from h 0.2, six meshes graded for max|w|): the peak of w

@@ -29,6 +29,7 @@ def run_demo(name: str, output: pathlib.Path, *args: str) -> dict:
     return json.loads((output / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_demo_edge_dislocation(mpi_tmp_path):
     """edge1: the flat state is unstable at b = 0.025; the demo reaches a stable buckled state
     and writes the summary, the fields and the picture (default resolution)."""
@@ -64,6 +65,7 @@ def test_demo_dislocation_loop(mpi_tmp_path):
     assert s["w_spread"]["inside"] < 0.3 * s["w_spread"]["bulk"]
 
 
+@pytest.mark.slow
 @pytest.mark.serial
 def test_demo_disclination_growth(mpi_tmp_path):
     """All 22 cases of the paper's disclination-growth study at a coarse h = 0.25: the contact

@@ -48,6 +48,7 @@ def site():
     return SITE
 
 
+@pytest.mark.slow
 def test_every_local_link_and_image_resolves(site):
     """The built HTML and README.md: each local href/src names an existing file (and id)."""
     problems, checked = _build_module().check_links(site)
@@ -98,6 +99,7 @@ def test_readme_shows_the_flagship_picture():
     assert "./fvk-env python3 demos/demo_edge_dislocation.py\n./fvk-env tests/run_all.sh" in readme
 
 
+@pytest.mark.slow
 def test_schema_and_api_pages_follow_the_code(site):
     """Every key of the case-file schema and every exported name is on its page."""
     import fvk_dolfinx
@@ -156,6 +158,7 @@ PAGES = {
 }
 
 
+@pytest.mark.slow
 def test_pages_render_in_chromium(site, tmp_path):
     """The index, a demo page and the theory page load in headless chromium from a local HTTP
     server: every img decoded (naturalWidth > 0), the formulas typeset by the bundled

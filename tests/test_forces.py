@@ -414,6 +414,7 @@ def test_finite_difference_of_the_energy_flat(comm):
     assert np.linalg.norm(force - exact) < 0.01 * np.linalg.norm(exact)
 
 
+@pytest.mark.slow
 @pytest.mark.serial
 def test_finite_difference_of_the_energy_buckled(comm):
     """The paper's plate (2 x 2, E = 40, D = 0.01, three corners pinned) with a cored edge
@@ -544,7 +545,13 @@ FIXED = {  # name: () -> (defect, fixed sources, material); E = D = 1 unless sti
 }
 
 
-@pytest.mark.parametrize("name", list(FIXED))
+# The fast tier's share (tests/run_all.sh): the growths, the one with the background's sign
+# check and a reference shape; the other sources run in the slow tier.
+FIXED_FAST = ("stretching growth", "bending growth", "reference shape")
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=() if n in FIXED_FAST else pytest.mark.slow)
+                                  for n in FIXED])
 def test_force_with_fixed_sources(comm, square, name):
     """The force on a cored defect (r_c = 0.02 at (0.4, 0.5) of the issue's square) with each kind
     of source fixed in space, against the derivative of the discrete energy (exact, see
@@ -627,6 +634,7 @@ def test_fixed_sources_two_ranks_equal_serial(comm):
     assert diff < 1e-7
 
 
+@pytest.mark.slow
 def test_site_force_of_a_density_blob(comm):
     """sites=: a Gaussian disclination density (the kernel of a core of radius a) has the force
     of the cored disclination of the same charge at its centre (two solves of the same

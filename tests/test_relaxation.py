@@ -62,6 +62,7 @@ def check_rows_and_files(comm, path, tmp, moving):
     assert summary["event"] == path.event and summary["steps"] == len(path.rows) - 1
 
 
+@pytest.mark.slow
 def test_approaching_dislocations_collide(comm, mpi_tmp_path):
     """The issue's first reproduction: two opposite cored dislocations (b = 0.01, r_c = 0.04)
     at x = -0.3, 0.3 glide into each other. The annulus shrinks from (0.16, 0.24) and the path
@@ -153,6 +154,7 @@ def test_dirac_defect_to_the_edge_with_a_tiny_margin(comm, mpi_tmp_path):
     check_rows_and_files(comm, path, mpi_tmp_path, [0])
 
 
+@pytest.mark.slow
 def test_relaxation_into_a_screening_growth(comm):
     """A cored disclination (Om = 0.1, core a = 0.05) and a stretching growth
     ``Lap Q = -Om g_a(x - c)`` that screens it exactly at c = (0.2, 0.1) (there Pi = 0, its
