@@ -19,8 +19,12 @@ except ImportError:  # then no time limits (tests/run_all.sh says so)
     pytest_timeout = None
 
 # Per-test time limits (pyproject.toml: `timeout`; pytest_timeout_set_timer below): a test of
-# the slow tier gets this many times the limit.
+# the slow tier gets SLOW_TIMEOUT_FACTOR times the limit, one under mpirun MPI_TIMEOUT_FACTOR
+# times (a rank that loses its core stalls the other at every collective: on a loaded machine
+# 2 ranks slow down much more than one process; measured at load 6-13, the 7 disclination cases
+# of test_cases.py's fixture took 232 s serially and more than 600 s on 2 ranks).
 SLOW_TIMEOUT_FACTOR = 3
+MPI_TIMEOUT_FACTOR = 2
 # Waiting for another process's compilation of the same form (FFCx's lock: the first process
 # creates the module's .c file, the others wait for its .c.cached) gives up after DOLFINx's JIT
 # "timeout", 10 s by default: less than one compilation may take on a loaded machine when the
@@ -125,8 +129,11 @@ def pytest_timeout_set_timer(item, settings):
     may wait in a collective, in C): that exit at the limit itself, which ends the pass.
     """
     timeout = settings.timeout
-    if "slow" in item.keywords and item.get_closest_marker("timeout") is None:
-        timeout *= SLOW_TIMEOUT_FACTOR
+    if item.get_closest_marker("timeout") is None:
+        if "slow" in item.keywords:
+            timeout *= SLOW_TIMEOUT_FACTOR
+        if MPI.COMM_WORLD.size > 1:
+            timeout *= MPI_TIMEOUT_FACTOR
     if not timeout:
         return True
     main = threading.current_thread() is threading.main_thread()

@@ -545,9 +545,9 @@ FIXED = {  # name: () -> (defect, fixed sources, material); E = D = 1 unless sti
 }
 
 
-# The fast tier's share (tests/run_all.sh): the growths, the one with the background's sign
-# check and a reference shape; the other sources run in the slow tier.
-FIXED_FAST = ("stretching growth", "bending growth", "reference shape")
+# The fast tier's share (tests/run_all.sh): a stretching growth and the bending growth (with the
+# background's sign check); the other sources run in the slow tier (docs/PERFORMANCE.md).
+FIXED_FAST = ("stretching growth", "bending growth")
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=() if n in FIXED_FAST else pytest.mark.slow)
@@ -585,6 +585,7 @@ def test_force_with_fixed_sources(comm, square, name):
         assert raw[0] * exact[0] < 0 and np.linalg.norm(raw - exact) > 1.0 * scale
 
 
+@pytest.mark.slow
 @pytest.mark.serial
 def test_force_with_growth_buckled(comm, square):
     """The issue's square with E = 3000, D = 1 and StretchingGrowth(0.5): past the threshold, a
