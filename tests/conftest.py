@@ -22,7 +22,7 @@ except ImportError:  # then no time limits (tests/run_all.sh says so)
 # the slow tier gets SLOW_TIMEOUT_FACTOR times the limit, one under mpirun MPI_TIMEOUT_FACTOR
 # times (a rank that loses its core stalls the other at every collective: on a loaded machine
 # 2 ranks slow down much more than one process; measured at load 6-13, the 7 disclination cases
-# of test_cases.py's fixture took 232 s serially and more than 600 s on 2 ranks).
+# of test_cases.py's fixture took 232 s serially and more than 600 s on 2 ranks, cold caches).
 SLOW_TIMEOUT_FACTOR = 3
 MPI_TIMEOUT_FACTOR = 2
 # Waiting for another process's compilation of the same form (FFCx's lock: the first process
