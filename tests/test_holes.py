@@ -39,6 +39,7 @@ from fvk_dolfinx.defects import (
     StretchingGrowth,
     WedgeDisclination,
 )
+from fvk_dolfinx.foundation import Foundation
 from fvk_dolfinx.geometry import (
     Circle,
     HoledGeometry,
@@ -55,6 +56,7 @@ from fvk_dolfinx.loads import MembraneLoad
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
 from fvk_dolfinx.plotting import sheet_cells
+from fvk_dolfinx.state import evaluate
 
 A, B = 0.3, 1.0  # the annulus a < r < b of the issue
 E, NU = 1.0, 0.3
@@ -478,6 +480,22 @@ def test_kirsch_uniaxial_with_an_applied_load(comm):
     assert abs(mean / m - 1) < 0.005
     assert abs(moment / c2 - 1) < 0.015
     assert abs((mean - moment) / (m - c2) - 1) < 0.01  # the peak at theta = pi/2, ~3 sigma0
+
+
+def test_foundation_acts_on_the_sheet_only(comm):
+    """Holes and a foundation together: a free annulus (no pins: the foundation holds w's rigid
+    modes) on a stiff flat substrate at height c. Exact: w = c on the sheet, no bending, no
+    foundation energy. A foundation integrated over the hole too (where w = 0 is imposed) would
+    add about k/2 c^2 pi a^2 = 1.4e-2 and bend the sheet towards 0 at the hole's edge."""
+    c, k = 0.01, 1e3
+    geo = annulus(comm, A, B, h=0.2, order=2)
+    plate = FvKPlate(geo, Material(E=E, D=1.0, nu=NU), foundation=Foundation(k, shape=c))
+    state = plate.solve()
+    e = state.energies()
+    assert abs(e["foundation"]) < 1e-12 * k * c * c  # rounding of the solve
+    assert abs(e["bending"]) < 1e-12 * k * c * c
+    w = evaluate(state.deflection, np.array([[0.5 * (A + B), 0.0], [0.0, -0.9], [-0.35, 0.0]]))
+    assert np.max(np.abs(w - c)) < 1e-9 * c
 
 
 # --- building and refusing ----------------------------------------------------------------------
