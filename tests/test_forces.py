@@ -550,6 +550,19 @@ FIXED = {  # name: () -> (defect, fixed sources, material); E = D = 1 unless sti
 FIXED_FAST = ("stretching growth", "bending growth")
 
 
+def _square_force_checks(plate, state, defect, force):
+    """What the square's force tests compare ``force`` (the default annulus's) with: the
+    derivative of the discrete energy, the central difference of F_x (d = 0.01), and the
+    relative error and the spread of the three SQ_ANNULI, both over ``|exact|``."""
+    exact = energy_derivative_force(state, defect)
+    annuli = np.array([annulus_force(state, SQ_SITE, *r) for r in SQ_ANNULI])
+    fd = energy_difference_force(plate, defect, SQ_SITE, 0.01, state, directions=(0,))[0]
+    scale = np.linalg.norm(exact)
+    err = np.linalg.norm(force - exact) / scale
+    spread = np.ptp(annuli, axis=0).max() / scale
+    return exact, fd, scale, err, spread
+
+
 @pytest.mark.parametrize("name", [pytest.param(n, marks=() if n in FIXED_FAST else pytest.mark.slow)
                                   for n in FIXED])
 def test_force_with_fixed_sources(comm, square, name):
@@ -566,15 +579,10 @@ def test_force_with_fixed_sources(comm, square, name):
     defect, sources, material = FIXED[name]()
     plate = FvKPlate(square, material, [defect] + sources, pins=SQ_PINS)
     state = plate.solve(snes_options=SNES)
-    exact = energy_derivative_force(state, defect)
     (f,) = defect_forces(state)
     force = np.array(f["force"])
-    annuli = np.array([annulus_force(state, SQ_SITE, *r) for r in SQ_ANNULI])
+    exact, fd, scale, err, spread = _square_force_checks(plate, state, defect, force)
     raw = annulus_force(state, SQ_SITE, *SQ_ANNULI[1], background=False)
-    fd = energy_difference_force(plate, defect, SQ_SITE, 0.01, state, directions=(0,))[0]
-    scale = np.linalg.norm(exact)
-    err = np.linalg.norm(force - exact) / scale
-    spread = np.ptp(annuli, axis=0).max() / scale
     say(comm, f"\n[fixed {name}] max|w| {state.max_abs_deflection():.3g}: annulus "
         f"{force.tolist()} ({f['annulus']} {np.round(f['radii'], 4).tolist()}), derivative of "
         f"the energy {exact.tolist()}, central difference F_x {fd:.6e}; rel. error {err:.2e}, "
@@ -602,13 +610,8 @@ def test_force_with_growth_buckled(comm, square):
     state = plate.solve(flat, perturbation=lambda x: (x[0] - 0.5) ** 2 - (x[1] - 0.5) ** 2,
                         amplitude=0.05, snes_options=SNES)
     assert state.stability == 0 and state.max_abs_deflection() > 0.02
-    exact = energy_derivative_force(state, defect)
     force = np.array(defect_forces(state)[0]["force"])
-    annuli = np.array([annulus_force(state, SQ_SITE, *r) for r in SQ_ANNULI])
-    fd = energy_difference_force(plate, defect, SQ_SITE, 0.01, state, directions=(0,))[0]
-    scale = np.linalg.norm(exact)
-    err = np.linalg.norm(force - exact) / scale
-    spread = np.ptp(annuli, axis=0).max() / scale
+    exact, fd, scale, err, spread = _square_force_checks(plate, state, defect, force)
     say(comm, f"\n[fixed buckled] max|w| {state.max_abs_deflection():.3g}: annulus "
         f"{force.tolist()}, derivative {exact.tolist()}, central difference {fd:.6e}; rel. "
         f"error {err:.2e}, spread {spread:.2e}; flat state's force {f_flat.tolist()}")
