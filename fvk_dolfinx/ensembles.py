@@ -16,7 +16,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fvk_dolfinx.defects import EdgeDislocation, WedgeDisclination
+from scipy import special
+
+from fvk_dolfinx.defects import EULER_GAMMA, EdgeDislocation, WedgeDisclination
 from fvk_dolfinx.geometry.domain import Domain, boundary_tol
 
 __all__ = [
@@ -27,6 +29,9 @@ __all__ = [
     "dislocation_dipole",
     "dislocation_wall",
     "random_dislocations",
+    "read_shockley_constant",
+    "symmetric_tilt_wall",
+    "tilt_wall_energy",
 ]
 
 # Burgers vector directions of a triangular lattice (radians; each with either sign).
@@ -76,6 +81,57 @@ def dislocation_wall(start, direction, spacing: float, count: int, burgers, *,
     n = _positive(count, "dislocation_wall: count", integer=True)
     t = t / np.linalg.norm(t)
     return [_dislocation(x0 + k * d * t, b, core_radius, f"{name}{k}") for k in range(n)]
+
+
+def symmetric_tilt_wall(x: float, y0: float, y1: float, spacing: float, burgers: float, *,
+                        core_radius: float | None = None, name: str = "wall") -> list:
+    """A symmetric tilt grain boundary across a sheet: edge dislocations ``(burgers, 0)`` on the
+    vertical line ``x`` from ``y0`` to ``y1``, ``spacing`` apart, the first and the last half a
+    spacing inside (so that the smeared wall ends on ``y0`` and ``y1``: a wall from free edge
+    to free edge carries no long-range stress; docs/derivations/grain_boundary.md, §4).
+
+    ``round((y1 - y0) / spacing)`` dislocations (at least one; ValueError unless the height is
+    a whole number of spacings within 1e-9). Tilt angle ``2 |burgers| / spacing`` (the 2b
+    convention). Names ``{name}0``, ``{name}1``, ... from the bottom.
+    """
+    d = _positive(spacing, "symmetric_tilt_wall: spacing")
+    height = _positive(float(y1) - float(y0), "symmetric_tilt_wall: y1 - y0")
+    n = max(1, int(round(height / d)))
+    if abs(n * d - height) > 1e-9 * height:
+        raise ValueError(f"symmetric_tilt_wall: y1 - y0 = {height:g} is not a whole number of "
+                         f"spacings {d:g}; the wall's ends would not meet the edges")
+    return dislocation_wall((float(x), float(y0) + 0.5 * d), (0.0, 1.0), d, n,
+                            (float(burgers), 0.0), core_radius=core_radius, name=name)
+
+
+def tilt_wall_energy(E: float, b: float, spacing: float, core_radius: float) -> float:
+    """Flat stretching energy per unit length of an infinite wall of Gaussian-cored edge
+    dislocations, Burgers vectors ``b`` (the paper's b; ``c = 2b``) normal to the wall, in an
+    unbounded sheet (docs/derivations/grain_boundary.md, §2):
+
+        gamma = (E c^2 / 8 pi d) sum_{m >= 1} j(m eps) / m,   eps = 2 pi r_c / d,
+        j(t) = (1 - t^2) erfc(t / sqrt 2) + sqrt(2/pi) t exp(-t^2/2),
+
+    exact for the Gaussian core; the Read–Shockley form ``(E c / 8 pi) theta (A - ln theta)``,
+    ``theta = c/d``, :func:`read_shockley_constant`, is its small-``r_c/d`` limit.
+    """
+    d = _positive(spacing, "tilt_wall_energy: spacing")
+    eps = 2 * math.pi * _positive(core_radius, "tilt_wall_energy: core_radius") / d
+    m = np.arange(1, int(12.0 / eps) + 2, dtype=float)  # j(t) < 1e-30 beyond t = 12
+    t = m * eps
+    j = (1 - t**2) * special.erfc(t / math.sqrt(2)) + math.sqrt(2 / math.pi) * t * np.exp(
+        -0.5 * t**2)
+    return E * (2 * b) ** 2 / (8 * math.pi * d) * float(np.sum(j / m))
+
+
+def read_shockley_constant(b: float, core_radius: float) -> float:
+    """The constant A of ``gamma = (E c / 8 pi) theta (A - ln theta)`` (``c = 2b``,
+    ``theta = c / d``) for the Gaussian core of radius r_c:
+    ``A = ln(c / 2 pi r_c) + (gamma_E - ln 2)/2 + 1/2``; the exact energy
+    (:func:`tilt_wall_energy`) exceeds the form by ``(E c^2 / 8 pi d) (2 pi r_c/d)^2 / 12``
+    (docs/derivations/grain_boundary.md, §3)."""
+    c = 2 * abs(b)
+    return math.log(c / (2 * math.pi * core_radius)) + 0.5 * (EULER_GAMMA - math.log(2)) + 0.5
 
 
 def dislocation_dipole(centre, separation: float, burgers, *, axis=None,
