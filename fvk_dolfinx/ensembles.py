@@ -16,8 +16,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from scipy import special
-
 from fvk_dolfinx.defects import EULER_GAMMA, EdgeDislocation, WedgeDisclination
 from fvk_dolfinx.geometry.domain import Domain, boundary_tol
 
@@ -119,8 +117,8 @@ def tilt_wall_energy(E: float, b: float, spacing: float, core_radius: float) -> 
     eps = 2 * math.pi * _positive(core_radius, "tilt_wall_energy: core_radius") / d
     m = np.arange(1, int(12.0 / eps) + 2, dtype=float)  # j(t) < 1e-30 beyond t = 12
     t = m * eps
-    j = (1 - t**2) * special.erfc(t / math.sqrt(2)) + math.sqrt(2 / math.pi) * t * np.exp(
-        -0.5 * t**2)
+    erfc = np.array([math.erfc(v / math.sqrt(2)) for v in t])
+    j = (1 - t**2) * erfc + math.sqrt(2 / math.pi) * t * np.exp(-0.5 * t**2)
     return E * (2 * b) ** 2 / (8 * math.pi * d) * float(np.sum(j / m))
 
 
