@@ -44,6 +44,7 @@ from fvk_dolfinx.ensembles import (
     dislocation_dipole,
     dislocation_wall,
     random_dislocations,
+    symmetric_tilt_wall,
 )
 from fvk_dolfinx.foundation import Foundation
 from fvk_dolfinx.geometry import (
@@ -130,5 +131,6 @@ __all__ = [
     "refine_geometry",
     "relax_defects",
     "soft_spectrum",
+    "symmetric_tilt_wall",
     "__version__",
 ]
