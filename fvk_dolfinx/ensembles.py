@@ -105,7 +105,7 @@ def symmetric_tilt_wall(x: float, y0: float, y1: float, spacing: float, burgers:
 def tilt_wall_energy(E: float, b: float, spacing: float, core_radius: float) -> float:
     """Flat stretching energy per unit length of an infinite wall of Gaussian-cored edge
     dislocations, Burgers vectors ``b`` (the paper's b; ``c = 2b``) normal to the wall, in an
-    unbounded sheet (docs/derivations/grain_boundary.md, §2):
+    unbounded sheet (docs/derivations/grain_boundary.md, §2)::
 
         gamma = (E c^2 / 8 pi d) sum_{m >= 1} j(m eps) / m,   eps = 2 pi r_c / d,
         j(t) = (1 - t^2) erfc(t / sqrt 2) + sqrt(2/pi) t exp(-t^2/2),
