@@ -81,15 +81,21 @@ def mode_peak(f):
     return max(best, key=lambda t: t[0])[1]
 
 
-def wall_plate(count, width=WIDTH):
-    """The sheet with a wall of ``count`` dislocations (b, 0), strength 1 = the Burgers b."""
+def wall_plate(count, width=WIDTH, ends="free"):
+    """The sheet with a wall of ``count`` dislocations (b, 0), strength 1 = the Burgers b;
+    ``ends="clamped"``: w held on the bottom and top edges (where the wall ends), which holds
+    the rigid modes too (the membrane stays free everywhere)."""
     d = HEIGHT / count
     wall = symmetric_tilt_wall(0.0, 0.0, HEIGHT, d, b, core_radius=core)
     points = {f"site{k}": tuple(w.site) for k, w in enumerate(wall)}
     geometry = rectangle(comm, (-width / 2, 0.0), (width, HEIGHT), h=h, points=points,
                          refine={k: (core / 4, 2.5 * core) for k in points})
-    pins = [(-width / 2, 0.0), (width / 2, 0.0), (-width / 2, HEIGHT)]
-    return FvKPlate(geometry, material, wall, pins=pins, options_prefix=f"gb{count}_"), d
+    if ends == "clamped":
+        edges, pins = {"bottom": "clamped", "top": "clamped"}, None
+    else:
+        edges, pins = None, [(-width / 2, 0.0), (width / 2, 0.0), (-width / 2, HEIGHT)]
+    return FvKPlate(geometry, material, wall, edges=edges, pins=pins,
+                    options_prefix=f"gb{count}{ends}_"), d
 
 
 # %% [markdown]
@@ -126,12 +132,34 @@ say(f"walls: E c_c d / D = {np.round(collapse, 1).tolist()} (mean {collapse.mean
     f"spread {np.ptp(collapse) / collapse.mean():.1%}); the single dislocation E c_c L / D = "
     f"{rows[0]['Ec_cd_over_D']:.1f} (L = {HEIGHT:g}); sheet {WIDE:g} wide at d = {d_wide:g}: "
     f"b_c = {wide:.4e} ({wide / rows[COUNTS.index(SHOWN)]['b_c'] - 1:+.2%})")
+
+# %% [markdown]
+# ## The wall with its ends held
+# In the free sheet the first modes carry a sheet-scale part (the buckled wall below is a ridge
+# across the whole sheet), and for the densest wall the first mode sits at its lower end, next
+# to the free edge (see below). Holding w on the two edges the wall ends at (the membrane stays
+# free) removes both: the modes are then bumps at the dislocations, and their threshold must
+# collapse on E c d / D as well, at a higher constant.
+
+# %%
+interior = []
+for count in COUNTS[1:]:
+    plate, d = wall_plate(count, ends="clamped")
+    result = critical_strength(plate, nev=1)
+    interior.append({"count": count, "spacing": d, "b_c": result.lam * b,
+                     "Ec_cd_over_D": E * 2 * result.lam * b * d / D,
+                     "mode_peak": mode_peak(result.mode)})
+    plate.destroy()
+inner = np.array([r["Ec_cd_over_D"] for r in interior])
+say(f"ends held: E c_c d / D = {np.round(inner, 1).tolist()} (mean {inner.mean():.1f}, spread "
+    f"{np.ptp(inner) / inner.mean():.1%}); the modes peak at y = "
+    f"{[round(r['mode_peak'][1], 3) for r in interior]}")
 b_star = np.mean([r["b_c"] * r["spacing"] for r in walls])
 d_c = b_star / b  # the critical spacing at b from the collapse: flat below, buckled above
 say(f"at b = {b}: critical spacing d_c = {d_c:.3f} (E c d_c / D = {2 * E * b * d_c / D:.1f})")
 
 # %% [markdown]
-# What it shows (h = 0.05, P2, serial, 1 min at load 7): the critical Burgers vector of the
+# What it shows (h = 0.05, P2, serial, 85 s at load 8): the critical Burgers vector of the
 # walls falls like 1/d: `E c_c d / D` = 154.3, 147.2, 153.2 for d = 1, 0.5, 0.25 (mean 151.6,
 # spread 4.7 %, the discretisation's: h = 0.1 gives 158.2, 151.8, 154.5, P3 at h = 0.1 152.7,
 # 143.7, 148.4), and a sheet twice as wide changes b_c at d = 0.5 by 0.04 %. The isolated
@@ -140,8 +168,11 @@ say(f"at b = {b}: critical spacing d_c = {d_c:.3f} (E c d_c / D = {2 * E * b * d
 # its spacing. The first modes sit where a dislocation's compressive side (below it, for
 # `(b, 0)`) is least screened: below the top dislocation for d = 1 and 0.5, and at the wall's
 # lower end, between the first dislocation and the free edge, for d = 0.25; that end region
-# scales with d too. At b = 0.002 the walls of spacing 2, 1 and 0.5 are buckled, 0.25 is flat:
-# the critical spacing is d_c = 0.38 (`E c d_c / D = 152`).
+# scales with d too. With w held on the edges the wall ends at, the modes are bumps below a
+# dislocation inside the wall and `E c_c d / D` = 192.8, 193.4, 203.7 (spread 5.6 %; the
+# densest wall, 5 cells per spacing, is the least resolved: h = 0.1 gives 199.2, 201.2, 204.4):
+# the same collapse, a higher constant. At b = 0.002 the walls of spacing 2, 1 and 0.5 are
+# buckled, 0.25 is flat: the critical spacing is d_c = 0.38 (`E c d_c / D = 152`).
 #
 # ## The buckled wall above the threshold
 # Newton from the flat state plus the first mode, at b (1.36 b_c for d = 0.5).
@@ -163,7 +194,9 @@ sites = np.array([p.site for p in plate.defects])
 # %%
 summary = {"name": "demo_grain_boundary", "h": h, "ranks": comm.size, "E": E, "D": D,
            "burgers": b, "core_radius": core, "walls": rows, "wide_sheet_b_c": wide,
-           "collapse_mean": float(collapse.mean()),
+           "collapse_mean": float(collapse.mean()), "interior": interior,
+           "interior_mean": float(inner.mean()),
+           "interior_spread": float(np.ptp(inner) / inner.mean()),
            "collapse_spread": float(np.ptp(collapse) / collapse.mean()),
            "critical_spacing": float(d_c), "buckled": buckled, "buckled_stability": stability,
            "wall_time": time.perf_counter() - t_start}
@@ -202,6 +235,7 @@ if comm.rank == 0:
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5))
     ds = np.array([r["spacing"] for r in walls])
     ax0.plot(ds, collapse, "o-", label="walls: E c_c d / D")
+    ax0.plot(ds, inner, "^-", color="C2", label="walls, w held on the edges they end at")
     ax0.plot([rows[0]["spacing"]], [rows[0]["Ec_cd_over_D"]], "s", color="C3",
              label="single dislocation: E c_c L / D (L = 2)")
     ax0.axhline(collapse.mean(), color="grey", ls="--", lw=0.8)
@@ -215,7 +249,7 @@ if comm.rank == 0:
     ax1.loglog(all_d, [r["b_c"] for r in rows], "o", label="b_c (package)")
     fine = np.linspace(ds.min(), ds.max(), 50)
     ax1.loglog(fine, b_star / fine, "-", lw=1, label="mean(b_c d) / d")
-    ax1.axhline(b, color="C3", ls=":", label=f"b = {b}: flat above the line, buckled below")
+    ax1.axhline(b, color="C3", ls=":", label=f"b = {b}: flat where b_c lies above it")
     ax1.axvline(d_c, color="C3", ls="--", lw=0.8, label=f"d_c = {d_c:.2f}")
     ax1.set_xlabel("spacing d")
     ax1.set_ylabel("critical b")

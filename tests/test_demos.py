@@ -184,12 +184,14 @@ def test_demo_dipole_unbinding(mpi_tmp_path):
 
 @pytest.mark.slow
 def test_demo_grain_boundary(mpi_tmp_path):
-    """A symmetric tilt wall across a free sheet (h = 0.1, ~45 s serial at load 7): the
+    """A symmetric tilt wall across a free sheet (h = 0.1, ~55 s serial at load 8): the
     critical Burgers vector of the walls falls like 1/d, E c_c d / D within 6 % of the mean
     for d = 1, 0.5, 0.25 (measured 158.2, 151.8, 154.5: 4.2 % spread, the discretisation's; a
     threshold set by the sheet instead would change by x 4), the isolated dislocation's E c_c L
-    / D far above it (241); a sheet twice as wide changes b_c by < 2 % (measured 0.4 %); at b =
-    0.002 the wall of spacing 0.5 buckles into a stable state, 0.25 stays flat."""
+    / D far above it (241); a sheet twice as wide changes b_c by < 2 % (measured 0.4 %); with
+    w held where the wall ends, 199.2, 201.2, 204.4 (2.6 %), higher than the free sheet's,
+    modes away from the edges; at b = 0.002 the wall of spacing 0.5 buckles into a stable
+    state, 0.25 stays flat."""
     out = mpi_tmp_path / "grain_boundary"
     s = run_demo("demo_grain_boundary", out, "--h", "0.1")
     walls = [r for r in s["walls"] if r["count"] > 1]
@@ -197,6 +199,11 @@ def test_demo_grain_boundary(mpi_tmp_path):
     assert max(values) - min(values) < 0.06 * s["collapse_mean"]
     assert 100 < s["collapse_mean"] < 200  # of order 10^2, like an isolated dislocation's
     assert s["walls"][0]["Ec_cd_over_D"] > 1.3 * s["collapse_mean"]
+    held = [r["Ec_cd_over_D"] for r in s["interior"]]
+    assert max(held) - min(held) < 0.06 * s["interior_mean"]
+    assert s["interior_mean"] > 1.15 * s["collapse_mean"]
+    assert all(0.5 * r["spacing"] < r["mode_peak"][1] < 2.0 - 0.5 * r["spacing"]
+               for r in s["interior"])
     d05 = next(r for r in walls if r["spacing"] == 0.5)
     assert s["wide_sheet_b_c"] == pytest.approx(d05["b_c"], rel=0.02)
     assert [r["flat_stable_at_b"] for r in s["walls"]] == [False, False, False, True]
