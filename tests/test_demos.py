@@ -184,7 +184,7 @@ def test_demo_dipole_unbinding(mpi_tmp_path):
 
 @pytest.mark.slow
 def test_demo_grain_boundary(mpi_tmp_path):
-    """A symmetric tilt wall across a free sheet (h = 0.1, ~55 s serial at load 8): the
+    """A symmetric tilt wall across a free sheet (h = 0.1, 74 s serial at load 7, 31 s CPU): the
     critical Burgers vector of the walls falls like 1/d, E c_c d / D within 6 % of the mean
     for d = 1, 0.5, 0.25 (measured 158.2, 151.8, 154.5: 4.2 % spread, the discretisation's; a
     threshold set by the sheet instead would change by x 4), the isolated dislocation's E c_c L
