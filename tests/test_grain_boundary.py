@@ -52,7 +52,7 @@ def wall_energy(comm, d, count, degree=3, cells_per_radius=4.0):
 
 @pytest.fixture(scope="module")
 def walls():
-    """gamma_FE for each spacing (6 flat solves, ~25 s serial at load 8)."""
+    """gamma_FE for each spacing (6 flat P3 solves: 14 s CPU, 70 s wall at load 8)."""
     comm = MPI.COMM_WORLD
     out = {}
     for d in SPACINGS:
