@@ -246,9 +246,30 @@ def pull_back(msh, points, cell_nodes) -> np.ndarray:
                                          np.ascontiguousarray(cell_nodes, dtype=np.float64))
 
 
+def geometry_index_map(msh):
+    """The index map of the mesh's geometry nodes (owned first, then ghosts)."""
+    imap = msh.geometry.index_map
+    return imap() if callable(imap) else imap
+
+
+def keep_partition(comm: MPI.Comm):
+    """A ``create_mesh`` partitioner that keeps every cell on the rank that passes it, without
+    ghosts (refinement's triangle skeleton: the parent data stay where they are). Its
+    arguments are (comm, parts, cell types, cells per type) in 0.9 and 0.11 alike."""
+    rank = comm.rank
+
+    def partition(_comm, _parts, _cell_types, cells):
+        n = sum(len(c) for c in cells) // 3  # triangles: the cells' vertices, 3 per cell
+        return dolfinx.graph.adjacencylist(np.full(n, rank, dtype=np.int32))
+
+    return partition
+
+
 def refine_serial(msh, edges: np.ndarray):
     """Plaza refinement of the marked ``edges`` without redistributing the cells: (refined mesh,
-    parent cell of each refined cell, parent facet index of each refined cell's facets).
+    parent cell of each refined cell, parent facet index of each refined cell's facets). On a
+    distributed mesh without ghosts each rank refines its own cells (DOLFINx makes the marked
+    edges agree across ranks); the refined mesh has no ghosts in 0.9.
 
     The signature is that of 0.9 and 0.11 alike; it lives here because refinement's options and
     defaults changed between them (0.11: an identity partitioner by default, 0.9 a new

@@ -55,10 +55,29 @@ def _near_centre(geo, radius=0.4):
     return np.flatnonzero(np.linalg.norm(x - 1.0, axis=1) < radius).astype(np.int32)
 
 
-def test_refinement_keeps_tags_and_names(comm):
+def _tag_counts(tags, comm):
+    """The global number of entities per tag value (owned entities only)."""
+    n_owned = tags.topology.index_map(tags.dim).size_local
+    values = tags.values[tags.indices < n_owned]
+    return {int(v): comm.allreduce(int((values == v).sum()), op=MPI.SUM)
+            for v in comm.allreduce(set(values.tolist()), op=MPI.BOR)}
+
+
+def test_refinement_keeps_tags_and_names(comm, monkeypatch):
     """A rectangle with a region, an interior curve and points, refined twice near its centre:
     areas and lengths of every named part unchanged (straight: to round-off), points still
-    vertices, more cells; and the same global mesh on any number of ranks (COMM_SELF)."""
+    vertices, more cells; the same global mesh and tag counts on any number of ranks
+    (COMM_SELF), and no gather: on 2 ranks each rank refines and ends with about its half of
+    the cells (at most 60 %; the former rank-0 refinement refined all of them on rank 0)."""
+    refined_here = []  # cells each call of the Plaza refinement makes on this rank
+    plaza = compat.refine_serial
+
+    def spy(msh, edges):
+        out = plaza(msh, edges)
+        refined_here.append(out[0].topology.index_map(2).size_local)
+        return out
+
+    monkeypatch.setattr(compat, "refine_serial", spy)
     kw = dict(h=0.25, points={"c": (1.0, 1.0), "p": (0.5, 1.5)},
               curves={"cut": Segment((0.2, 0.3), (1.7, 0.4))},
               regions={"disk": Circle((1.0, 1.0), 0.3)})
@@ -78,8 +97,11 @@ def test_refinement_keeps_tags_and_names(comm):
         assert cells > 1.5 * cells0
         owners = [geo.vertex(n)[0] for n in ("c", "p")]
         assert all(o >= 0 for o in owners)
-        counts.append(cells)
-    say(comm, f"\n[refine] cells {counts}")
+        if c.size > 1:
+            assert geo.mesh.topology.index_map(2).size_local < 0.6 * 2 / c.size * cells
+            assert refined_here[-1] < 0.6 * 2 / c.size * cells
+        counts.append((cells, _tag_counts(geo.cell_tags, c), _tag_counts(geo.facet_tags, c)))
+    say(comm, f"\n[refine] cells and tag counts {counts}")
     assert counts[0] == counts[1]
 
 

@@ -1,10 +1,16 @@
-"""Refinement of a Geometry that keeps its tags and names, straight or curved.
+"""Refinement of a Geometry that keeps its tags and names, straight or curved, distributed.
 
-:func:`refine_geometry` gathers the mesh on rank 0, bisects the marked cells with DOLFINx's
-(serial) Plaza refinement, and distributes the refined mesh again (ghosted by shared facets, as
-every Geometry). Cell and facet tags follow their parent cells and facets (DOLFINx 0.9 transfers
-tags on a serial mesh only, hence the gather), named points stay vertices (refinement only adds
-vertices). A curved (order-2) mesh is refined through its straight skeleton: every node of a
+:func:`refine_geometry` refines the mesh where it lies, rank by rank; no rank ever holds more
+than its share. Each rank builds the straight (P1) skeleton of its owned cells (same rank, no
+ghosts: :func:`fvk_dolfinx.compat.keep_partition`), bisects the marked cells with DOLFINx's
+Plaza refinement without redistributing (the refinement is made conforming across ranks by
+DOLFINx), and hands the refined local cells to ``create_mesh`` with the shared-facet
+partitioner, which balances them again and rebuilds the ghost layer (DOLFINx 0.9 refines only
+meshes without ghosts into meshes without ghosts, and transfers tags on a serial mesh only).
+Cell and facet tags follow their parent cells and facets through the parent maps Plaza
+returns (a child cell: its parent's tag; a child facet: the tag of the parent's facet it lies
+on), carried as node lists into the new distribution; named points stay vertices (refinement
+only adds vertices). A curved (order-2) mesh is refined through its skeleton: every node of a
 child cell is placed by its parent's quadratic map, so that new boundary vertices and the
 children's edge midpoints lie on the curved parent edges. A ``boundary`` map (e.g.
 :func:`circle_projection`) moves the new boundary nodes onto the true boundary.
@@ -13,8 +19,6 @@ children's edge midpoints lie on the curved parent edges. A ``boundary`` map (e.
 from __future__ import annotations
 
 from collections.abc import Callable
-
-from mpi4py import MPI
 
 import basix.ufl
 import dolfinx
@@ -32,75 +36,71 @@ def _coordinate_mesh(order: int) -> ufl.Mesh:
     return ufl.Mesh(basix.ufl.element("Lagrange", "triangle", order, shape=(2,)))
 
 
-def _gather(geometry: Geometry, marked: np.ndarray):
-    """Rank 0: the global cells (vertex ids, node coordinates, tag, marker) and tagged facets."""
+def _local_input_index(msh) -> np.ndarray:
+    """Each owned cell's row in the cell list this rank passed to ``create_mesh`` (the
+    topology's original index is global: the rows of the ranks before are counted)."""
+    n = msh.topology.index_map(msh.topology.dim).size_local
+    offset = msh.comm.exscan(n) or 0
+    return (np.asarray(msh.topology.original_cell_index[:n]) - offset).astype(np.int64)
+
+
+def _skeleton(msh):
+    """The straight skeleton of the owned cells, on their own rank without ghosts, and the
+    local cell of ``msh`` of each skeleton cell."""
+    n = msh.topology.index_map(2).size_local
+    imap = compat.geometry_index_map(msh)
+    vertices = compat.geometry_dofmap(msh)[:n, :3]
+    cells = imap.local_to_global(np.ascontiguousarray(vertices).ravel()).reshape(-1, 3)
+    x = msh.geometry.x[: imap.size_local, :2]
+    skeleton = dolfinx.mesh.create_mesh(msh.comm, cells, x=x, e=_coordinate_mesh(1),
+                                        partitioner=compat.keep_partition(msh.comm))
+    return skeleton, _local_input_index(skeleton)
+
+
+def _facet_table(geometry: Geometry, n_owned: int) -> np.ndarray:
+    """(owned cells, 3): the facet tag of each owned cell's local facet j (-1: untagged);
+    facet j is opposite vertex j, in the cell's own vertex order, on the skeleton as here."""
     msh = geometry.mesh
-    tdim = msh.topology.dim
-    n_owned = msh.topology.index_map(tdim).size_local
-    gids = msh.geometry.input_global_indices
-    nodes = compat.geometry_dofmap(msh)[:n_owned]
+    msh.topology.create_connectivity(2, 1)
+    imap = msh.topology.index_map(1)
+    values = np.full(imap.size_local + imap.num_ghosts, -1, dtype=np.int32)
+    values[geometry.facet_tags.indices] = geometry.facet_tags.values
+    c2f = msh.topology.connectivity(2, 1).array.reshape(-1, 3)[:n_owned]
+    return values[c2f]
+
+
+def _cell_table(geometry: Geometry, n_owned: int) -> np.ndarray:
     tag = np.full(n_owned, -1, dtype=np.int32)
     ct = geometry.cell_tags
     if ct is not None:
         keep = ct.indices < n_owned
         tag[ct.indices[keep]] = ct.values[keep]
-    flag = np.zeros(n_owned, dtype=bool)
-    flag[marked] = True
-    ft = geometry.facet_tags
-    n_owned_f = msh.topology.index_map(tdim - 1).size_local
-    keep = ft.indices < n_owned_f
-    fnodes = compat.entities_to_geometry(msh, 1, ft.indices[keep])[:, :2]
-    local = (gids[nodes[:, :3]], msh.geometry.x[nodes][:, :, :2], tag, flag,
-             np.sort(gids[fnodes], axis=1), ft.values[keep])
-    parts = msh.comm.gather(local, root=0)
-    if msh.comm.rank != 0:
-        return None
-    return tuple(np.concatenate([p[i] for p in parts]) for i in range(6))
+    return tag
 
 
-def _serial_mesh(vertex_ids, coords):
-    """The straight (P1) skeleton on COMM_SELF, and the input cell of each of its cells."""
-    ids, cells = np.unique(vertex_ids, return_inverse=True)
-    cells = cells.reshape(-1, 3).astype(np.int64)
-    x = np.zeros((len(ids), 2))
-    x[cells.ravel()] = coords[:, :3].reshape(-1, 2)
-    skeleton = dolfinx.mesh.create_mesh(MPI.COMM_SELF, cells, x=x, e=_coordinate_mesh(1))
-    return skeleton, ids
-
-
-def _serial_tags(skeleton, ids, cell_tag, facet_keys, facet_values):
-    """Cell and facet MeshTags of the serial skeleton from the gathered data."""
-    tdim = 2
-    input_cell = skeleton.topology.original_cell_index
-    n = len(input_cell)
-    have = cell_tag[input_cell] >= 0
-    ct = dolfinx.mesh.meshtags(skeleton, tdim, np.arange(n, dtype=np.int32)[have],
-                               cell_tag[input_cell][have])
-    skeleton.topology.create_entities(tdim - 1)
-    skeleton.topology.create_connectivity(tdim - 1, tdim)
-    nf = skeleton.topology.index_map(tdim - 1).size_local
-    fnodes = compat.entities_to_geometry(skeleton, 1, np.arange(nf, dtype=np.int32))
-    # skeleton node -> its input node i -> the gathered (global) vertex id ids[i]
-    keys = np.sort(ids[skeleton.geometry.input_global_indices[fnodes]], axis=1)
-    base = int(ids.max()) + 1  # a facet's key: its two vertex ids as one integer
-    code, tagged = keys[:, 0] * base + keys[:, 1], facet_keys[:, 0] * base + facet_keys[:, 1]
-    order = np.argsort(tagged)
-    pos = np.minimum(np.searchsorted(tagged[order], code), max(len(tagged) - 1, 0))
-    found = np.flatnonzero(tagged[order][pos] == code) if len(tagged) else np.zeros(0, int)
-    ft = dolfinx.mesh.meshtags(skeleton, tdim - 1, found.astype(np.int32),
-                               facet_values[order][pos[found]].astype(np.int32))
-    return ct, ft
+def _child_tags(fine, parent, parent_facet, cell_tag, facet_table):
+    """Tags of the refined local cells (per cell, -1: none) and of its owned facets (indices,
+    values), from the parents' (``parent``: the parent row of each fine cell, in cell order)."""
+    k = _local_input_index(fine)  # refine's parent arrays follow its own (input) cell order
+    cells = cell_tag[parent]
+    fine.topology.create_connectivity(2, 1)
+    c2f = fine.topology.connectivity(2, 1).array.reshape(-1, 3)
+    local = np.asarray(parent_facet, dtype=np.int64).reshape(-1, 3)[k]  # (cells, 3), -1: inside
+    values = np.where(local >= 0, facet_table[parent[:, None], np.maximum(local, 0)], -1)
+    keep = (values >= 0) & (c2f < fine.topology.index_map(1).size_local)
+    facets, first = np.unique(c2f[keep], return_index=True)
+    return cells, facets.astype(np.int32), values[keep][first].astype(np.int32)
 
 
 def _curved_nodes(fine, parent, parent_nodes) -> tuple[np.ndarray, np.ndarray]:
-    """Order-2 cells (DOLFINx node order) and node coordinates of the refined mesh.
+    """Order-2 cells (local node numbers: geometry vertices, then n_vertices + edge index) and
+    node coordinates of the refined mesh.
 
     Each child node (vertex or edge midpoint of the straight child) is placed by the quadratic
     map of its parent cell, evaluated at the node's reference coordinates in the straight parent.
     """
     element = basix.create_element(basix.ElementFamily.P, basix.CellType.triangle, 2,
                                    basix.LagrangeVariant.equispaced)
-    fine.topology.create_entities(1)
     c2e = fine.topology.connectivity(2, 1)
     n_cells = fine.topology.index_map(2).size_local
     n_vertices = len(fine.geometry.x)
@@ -116,31 +116,26 @@ def _curved_nodes(fine, parent, parent_nodes) -> tuple[np.ndarray, np.ndarray]:
     curved = np.einsum("cqk,ckd->cqd", phi, p)
     edges = c2e.array.reshape(n_cells, 3)
     cells = np.concatenate([dofmap, n_vertices + edges], axis=1).astype(np.int64)
-    x = np.zeros((n_vertices + fine.topology.index_map(1).size_local, 2))
+    emap = fine.topology.index_map(1)
+    x = np.zeros((n_vertices + emap.size_local + emap.num_ghosts, 2))
     x[cells.ravel()] = curved.reshape(-1, 2)
     return cells, x
 
 
-def _facet_midpoints(fine, cells: np.ndarray, facets) -> np.ndarray:
-    """The midpoint node of each facet of the refined order-2 mesh (int64, one per facet):
-    column 3 + (the facet's local index) of its first cell's row in ``cells``."""
-    e_of, c2e = fine.topology.connectivity(1, 2), fine.topology.connectivity(2, 1)
-    mids = []
-    for f in facets:
-        c = e_of.links(f)[0]
-        mids.append(cells[c, 3 + list(c2e.links(c)).index(f)])
-    return np.array(mids, dtype=np.int64).reshape(-1)
+def _facet_nodes(fine, facets, order) -> np.ndarray:
+    """Local node numbers of facets: their vertices, and (order 2) their midpoint node."""
+    nodes = compat.entities_to_geometry(fine, 1, facets)
+    if order == 2:
+        nodes = np.column_stack([nodes, len(fine.geometry.x) + np.asarray(facets)])
+    return nodes.astype(np.int64)
 
 
-def _project_boundary(fine, cells, x, order, boundary) -> None:
+def _project_boundary(fine, x, order, boundary) -> None:
     """Move the refined mesh's boundary nodes (vertices, and midpoints if curved) by
     ``boundary`` (x (n, 2) -> points on the true boundary), in place."""
     fine.topology.create_connectivity(1, 2)
     exterior = dolfinx.mesh.exterior_facet_indices(fine.topology)
-    nodes = [compat.entities_to_geometry(fine, 1, exterior).ravel()]
-    if order == 2:
-        nodes.append(_facet_midpoints(fine, cells, exterior))
-    nodes = np.unique(np.concatenate(nodes))
+    nodes = np.unique(_facet_nodes(fine, exterior, order).ravel())
     x[nodes] = np.asarray(boundary(x[nodes]), dtype=float).reshape(-1, 2)
 
 
@@ -155,55 +150,71 @@ def circle_projection(centre=(0.0, 0.0), radius: float = 1.0) -> Callable:
     return project
 
 
-def _refine_on_root(data, order, boundary=None):
-    """Rank 0: the refined mesh as (cells, x, cell tags per cell, tagged facets' nodes, values)."""
-    vertex_ids, coords, cell_tag, flag, facet_keys, facet_values = data
-    skeleton, ids = _serial_mesh(vertex_ids, coords)
-    ct, ft = _serial_tags(skeleton, ids, cell_tag, facet_keys, facet_values)
-    input_cell = skeleton.topology.original_cell_index
+def _global_nodes(fine, order):
+    """(local node -> global node number, the owned nodes' local numbers): the nodes of the
+    refined local mesh numbered rank by rank (owned vertices, then, order 2, owned edge
+    midpoints), the numbering ``create_mesh`` expects of distributed coordinates; a shared
+    node gets its owner's number."""
+    comm = fine.comm
+    maps = [compat.geometry_index_map(fine)] + ([fine.topology.index_map(1)] if order == 2
+                                                else [])
+    sizes = [m.size_local for m in maps]
+    base = comm.exscan(sum(sizes)) or 0
+    table = np.array(comm.allgather([base] + [m.local_range[0] for m in maps]
+                                    + sizes), dtype=np.int64)  # per rank
+    out, owned, start = [], [], 0
+    for i, m in enumerate(maps):
+        n = m.size_local + m.num_ghosts
+        owner = np.concatenate([np.full(m.size_local, comm.rank), m.owners]).astype(np.int64)
+        g = m.local_to_global(np.arange(n, dtype=np.int32))
+        shift = table[owner, 0] + table[owner, 1 + len(maps):1 + len(maps) + i].sum(axis=1)
+        out.append(shift + g - table[owner, 1 + i])
+        owned.append(start + np.arange(m.size_local))
+        start += n
+    return np.concatenate(out), np.concatenate(owned)
+
+
+def _refine_local(geometry: Geometry, marked: np.ndarray, order: int, boundary):
+    """This rank's refined cells: (cells and tagged facets as global node numbers, owned
+    node coordinates in that numbering, cell tag per cell, facet values)."""
+    msh = geometry.mesh
+    n_owned = msh.topology.index_map(2).size_local
+    skeleton, src = _skeleton(msh)  # src: the cell of msh of each skeleton cell
+    flag = np.zeros(n_owned, dtype=bool)
+    flag[marked] = True
     skeleton.topology.create_entities(1)
-    c2e = skeleton.topology.connectivity(2, 1)
-    marked = np.flatnonzero(flag[input_cell])
-    edges = np.unique(c2e.array.reshape(-1, 3)[marked].ravel())
-    fine, parent, parent_facet = compat.refine_serial(skeleton, edges.astype(np.int32))
+    c2e = skeleton.topology.connectivity(2, 1).array.reshape(-1, 3)
+    edges = np.unique(c2e[flag[src]].ravel()).astype(np.int32)
+    fine, parent_cell, parent_facet = compat.refine_serial(skeleton, edges)
     fine.topology.create_entities(1)
-    ct1 = compat.transfer_tags(ct, fine, parent)
-    ct1_values = np.full(fine.topology.index_map(2).size_local, -1, dtype=np.int32)
-    ct1_values[ct1.indices] = ct1.values
-    ft1 = compat.transfer_tags(ft, fine, parent, parent_facet)
+    parent = src[np.asarray(parent_cell)[_local_input_index(fine)]]  # cell of msh per fine cell
+    cell_values, facets, facet_values = _child_tags(
+        fine, parent, parent_facet, _cell_table(geometry, n_owned),
+        _facet_table(geometry, n_owned))
     if order == 1:
-        cells, x = compat.geometry_dofmap(fine).astype(np.int64), fine.geometry.x[:, :2]
+        cells, x = compat.geometry_dofmap(fine).astype(np.int64), fine.geometry.x[:, :2].copy()
     else:
-        # refine's parent array is in the order of the cells before create_mesh reordered them
-        # (the tag transfer accounts for it): index it by the refined cells' input order.
-        parent = parent[fine.topology.original_cell_index]
-        cells, x = _curved_nodes(fine, parent, coords[input_cell])
+        parent_nodes = msh.geometry.x[compat.geometry_dofmap(msh)[:n_owned]][:, :, :2]
+        cells, x = _curved_nodes(fine, parent, parent_nodes)
     if boundary is not None:
-        x = np.array(x, dtype=float)
-        _project_boundary(fine, cells, x, order, boundary)
+        _project_boundary(fine, x, order, boundary)
     fine.topology.create_connectivity(1, 2)
-    fnodes = compat.entities_to_geometry(fine, 1, ft1.indices)  # vertex nodes (P1 skeleton)
-    if order == 2:
-        fnodes = np.column_stack([fnodes, _facet_midpoints(fine, cells, ft1.indices)])
-    return cells, x, ct1_values, fnodes.astype(np.int64), ft1.values.astype(np.int32)
+    numbers, owned = _global_nodes(fine, order)
+    return (numbers[cells], x[owned], cell_values, numbers[_facet_nodes(fine, facets, order)],
+            facet_values)
 
 
-def _distribute(comm, order, root_data):
-    """Every rank: the refined mesh distributed (shared-facet ghosts) with its tags."""
-    nn = 3 if order == 1 else 6
-    if comm.rank == 0:
-        cells, x, cell_values, fnodes, fvalues = root_data
-    else:
-        cells, x = np.zeros((0, nn), np.int64), np.zeros((0, 2))
-        cell_values, fvalues = np.zeros(0, np.int32), np.zeros(0, np.int32)
-        fnodes = np.zeros((0, nn // 2), np.int64)
+def _distribute(comm, order, local):
+    """Every rank: the refined mesh balanced again (shared-facet ghosts) with its tags."""
+    cells, x, cell_values, fnodes, fvalues = local
     # Keywords: 0.11 swapped the positions of x and e.
     mesh = dolfinx.mesh.create_mesh(comm, cells, x=x, e=_coordinate_mesh(order),
                                     partitioner=compat.shared_facet_partitioner())
     tagged = cell_values >= 0
     tags = []
     for dim, entities, values in ((2, cells[tagged], cell_values[tagged]), (1, fnodes, fvalues)):
-        local, local_values = dolfinx.io.distribute_entity_data(mesh, dim, entities, values)
+        local, local_values = dolfinx.io.distribute_entity_data(
+            mesh, dim, np.ascontiguousarray(entities), np.ascontiguousarray(values))
         mesh.topology.create_connectivity(dim, 0)
         mesh.topology.create_connectivity(dim, 2)
         tags.append(dolfinx.mesh.meshtags_from_entities(
@@ -228,7 +239,7 @@ def refine_geometry(geometry: Geometry, marked: np.ndarray | None = None,
     Returns:
         A new Geometry (distributed again, ghosted by shared facets) with the same regions,
         edges, curves and points (still vertices), and the same holes (a HoledGeometry).
-        Collective.
+        Collective; the mesh stays distributed throughout (no rank gathers it).
     """
     msh = geometry.mesh
     order = compat.coordinate_degree(msh)
@@ -238,22 +249,11 @@ def refine_geometry(geometry: Geometry, marked: np.ndarray | None = None,
     marked = np.arange(n_owned, dtype=np.int32) if marked is None else np.asarray(marked)
     if len(marked) and (marked.min() < 0 or marked.max() >= n_owned):
         raise ValueError(f"marked cells must be owned local cells in [0, {n_owned})")
-    data = _gather(geometry, marked)
-    root, error = None, None
-    if msh.comm.rank == 0:
-        try:
-            root = _refine_on_root(data, order, boundary)
-        except Exception as e:  # raised on every rank below, not left waiting in create_mesh
-            error = f"{type(e).__name__}: {e}"
-    error = msh.comm.bcast(error, root=0)
-    if error is not None:
-        raise RuntimeError(f"refine_geometry: the refinement on rank 0 failed: {error}")
-    mesh, cell_tags, facet_tags = _distribute(msh.comm, order, root)
+    mesh, cell_tags, facet_tags = _distribute(
+        msh.comm, order, _refine_local(geometry, marked, order, boundary))
     meta = {"regions": dict(geometry.regions), "edges": dict(geometry.edges),
             "curves": dict(geometry.curves), "points": dict(geometry.points)}
     refined = make_geometry(msh.comm, mesh, cell_tags, facet_tags, meta)
     if isinstance(geometry, HoledGeometry):  # --- holes hook: the same tags, the same holes
         return with_holes(refined, geometry.holes)
     return refined
-
-
