@@ -29,6 +29,7 @@ from fvk_dolfinx.analysis.adaptivity import (
     indicator,
     total,
 )
+from fvk_dolfinx.analysis.buckling import buckled_state
 from fvk_dolfinx.cases import CaseError, load_case, run_case
 from fvk_dolfinx.geometry import (
     Circle,
@@ -134,6 +135,18 @@ def test_dorfler_marking_is_minimal_and_global(comm):
         assert s - smallest < theta * tot
     with pytest.raises(ValueError, match="fraction = 1.5"):
         dorfler_mark(eta2, 1.5)
+    # least: at least that share of all cells, the largest first, and the Dörfler set in it
+    n_cells = comm.allreduce(len(values), op=MPI.SUM)
+    dorfler = dorfler_mark(eta2, 0.3)
+    for least in (0.4, 0.7):
+        marked = dorfler_mark(eta2, 0.3, least)
+        n_marked = comm.allreduce(len(marked), op=MPI.SUM)
+        left = comm.allreduce(float(np.delete(values, marked).max(initial=0.0)), op=MPI.MAX)
+        assert least * n_cells <= n_marked < least * n_cells + 0.02 * n_cells  # ties: few
+        assert np.isin(dorfler, marked).all()
+        assert left <= comm.allreduce(float(values[marked].min()), op=MPI.MIN)
+    with pytest.raises(ValueError, match="least = 2"):
+        dorfler_mark(eta2, 0.3, 2)
     plate.destroy()
 
 
@@ -156,29 +169,39 @@ def test_adaptive_dipole_reaches_the_optimal_rate():
 
 def test_adaptive_loop_two_ranks_equal_serial(comm):
     """Two steps of the loop (P2, curved dipole) on COMM_WORLD and on COMM_SELF: the same
-    unknowns on each mesh (Dörfler marks the same global set) and energies to 1e-9."""
+    unknowns on each mesh (Dörfler marks the same global set), the same tag counts and
+    energies to 1e-9; each step's phases timed."""
     runs = []
     for c in (comm, MPI.COMM_SELF):
         steps = adapt(dipole_geometry(c, 0.25, 2), lambda g: dipole_plate(g, 2), steps=3,
                       solve=dipole_solve, boundary=circle_projection(), transfer=False)
-        runs.append([(s.dofs, s.plate.energies()["stretching"]) for s in steps])
+        runs.append([(s.dofs, s.plate.energies()["stretching"],
+                      _tag_counts(s.geometry.facet_tags, c)) for s in steps])
+        assert set(steps[0].extra) == {"plate", "transfer", "solve", "indicator", "refine"}
+        assert sum(steps[0].extra.values()) == pytest.approx(steps[0].seconds, rel=0.05)
     say(comm, f"\n[adaptive ranks] {runs}")
-    for (n0, e0), (n1, e1) in zip(*runs):
-        assert n0 == n1 and e0 == pytest.approx(e1, rel=1e-9)
+    for (n0, e0, t0), (n1, e1, t1) in zip(*runs):
+        assert n0 == n1 and e0 == pytest.approx(e1, rel=1e-9) and t0 == t1
     assert runs[0][-1][0] > runs[0][0][0]
 
 
 def test_buckled_state_carried_to_refined_meshes(comm):
     """edge1 (b = 0.025, h = 0.25 start): the buckled state, interpolated onto each refined
     mesh, is Newton's start there and stays on the buckled, stable branch (max|w| > 0.1, as the
-    0.13 of the paper's mesh) in few iterations (measured 3-4)."""
-    steps = adapt(edge1_geometry(comm, 0.25), edge1_plate, steps=3, solve=edge1_solve)
+    0.13 of the paper's mesh) in few iterations (measured 3-4), fewer than a cold start on the
+    last mesh (its buckling mode, then Newton: measured 5), to the same state; the loop stops
+    where ``until`` says."""
+    steps = adapt(edge1_geometry(comm, 0.25), edge1_plate, steps=5, solve=edge1_solve,
+                  until=lambda s: s.dofs > 1000)
     ws = [s.state.max_abs_deflection() for s in steps]
     its = [s.state.iterations for s in steps[1:]]
-    say(comm, f"\n[adaptive edge1] max|w| {ws}, iterations {its}, "
+    cold = buckled_state(steps[-1].plate, 1.0, signs=(1,), log=lambda m: None)[0]
+    say(comm, f"\n[adaptive edge1] max|w| {ws}, iterations {its}, cold {cold.iterations}, "
         f"unknowns {[s.dofs for s in steps]}")
+    assert steps[-1].dofs > 1000 and all(s.dofs <= 1000 for s in steps[:-1])
     assert all(w > 0.1 for w in ws)
-    assert all(i <= 6 for i in its)
+    assert all(i <= 6 for i in its) and its[-1] < cold.iterations
+    assert cold.max_abs_deflection() == pytest.approx(ws[-1], rel=1e-8)
     assert steps[-1].state.stability == 0
 
 

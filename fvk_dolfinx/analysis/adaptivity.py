@@ -338,27 +338,46 @@ def total(eta2: fem.Function) -> float:
     return float(s if eta2.name == "eta_goal" else np.sqrt(s))
 
 
-def dorfler_mark(eta2: fem.Function, fraction: float) -> np.ndarray:
+def _threshold(comm, values: np.ndarray, enough: Callable) -> float:
+    """The largest t (bisection on global reductions, 60 halvings) with ``enough(values >= t)``
+    (a predicate monotone in t, true at t = 0, evaluated collectively)."""
+    lo, hi = 0.0, global_max(comm, float(values.max(initial=0.0)))
+    for _ in range(60):  # invariant: marking values >= lo is enough
+        mid = 0.5 * (lo + hi)
+        if enough(values >= mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def dorfler_mark(eta2: fem.Function, fraction: float, least: float = 0.0) -> np.ndarray:
     """Dörfler (bulk) marking: the owned cells of largest eta_K^2 whose sum is >= fraction of
     the total, as local cell indices (collective; the same global set on any number of ranks).
 
-    The threshold t (mark eta_K^2 >= t) is found by bisection on global sums, so no rank needs
-    the others' values.
+    Args:
+        eta2: the indicator (:func:`indicator`).
+        fraction: Dörfler's parameter theta in (0, 1].
+        least: the marked cells are at least this fraction of all cells (the largest eta_K^2
+            first; 0: Dörfler's set alone). Larger steps for fewer solves: each refinement
+            then multiplies the unknowns by about ``1 + 3 least`` or more.
+
+    The thresholds t (mark eta_K^2 >= t) are found by bisection on global sums, so no rank
+    needs the others' values.
     """
     if not 0.0 < fraction <= 1.0:
         raise ValueError(f"fraction = {fraction!r} is not allowed; Dörfler's parameter must be "
                          "in (0, 1]")
+    if not 0.0 <= least <= 1.0:
+        raise ValueError(f"least = {least!r} is not allowed; it must be in [0, 1]")
     comm = eta2.function_space.mesh.comm
     values = np.maximum(cell_values(eta2), 0.0)  # per owned cell
     goal = fraction * global_sum(comm, float(values.sum()))
-    lo, hi = 0.0, global_max(comm, float(values.max(initial=0.0)))
-    for _ in range(60):  # invariant: marking eta2 >= lo reaches the goal
-        mid = 0.5 * (lo + hi)
-        if global_sum(comm, float(values[values >= mid].sum())) >= goal:
-            lo = mid
-        else:
-            hi = mid
-    return np.flatnonzero(values >= lo).astype(np.int32)
+    t = _threshold(comm, values, lambda m: global_sum(comm, float(values[m].sum())) >= goal)
+    if least > 0.0:
+        count = least * global_sum(comm, float(len(values)))
+        t = min(t, _threshold(comm, values, lambda m: global_sum(comm, float(m.sum())) >= count))
+    return np.flatnonzero(values >= t).astype(np.int32)
 
 
 # --- state transfer and the loop ---------------------------------------------------------------
@@ -401,6 +420,12 @@ class AdaptStep:
     extra: dict = field(default_factory=dict)
 
 
+def _lap(clock: list) -> float:
+    """Seconds since the clock's last reading (appended)."""
+    clock.append(time.perf_counter())
+    return clock[-1] - clock[-2]
+
+
 def _default_solve(plate, start):
     return plate.solve(initial=start)
 
@@ -409,7 +434,8 @@ def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction:
           max_dofs: int | None = None, solve: Callable | None = None,
           kind: str = "residual", boundary: Callable | None = None,
           log: Callable | None = None, first: tuple | None = None,
-          transfer: bool = True) -> list[AdaptStep]:
+          transfer: bool = True, least: float = 0.0,
+          until: Callable | None = None) -> list[AdaptStep]:
     """Solve, estimate, mark (Dörfler), refine; repeat.
 
     Args:
@@ -430,9 +456,14 @@ def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction:
             instead of making and solving a plate.
         transfer: interpolate the previous state onto each new mesh as ``start`` (False: start
             None on every mesh, for a linear problem such as a flat state).
+        least: mark at least this fraction of the cells (:func:`dorfler_mark`): fewer, larger
+            steps, so that the loop costs little more than its last solve.
+        until: optional ``step -> bool``: stop after the first step where it is true (e.g. an
+            error below a target; its own time is not counted in the step's seconds).
 
     Returns:
-        The steps, coarsest first. Collective.
+        The steps, coarsest first; each step's ``extra`` holds the seconds of its phases
+        ("plate", "transfer", "solve", "indicator", "refine"). Collective.
     """
     if int(steps) != steps or steps < 1:
         raise ValueError(f"steps = {steps!r} is not allowed; it must be an integer >= 1")
@@ -448,26 +479,31 @@ def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction:
     out: list[AdaptStep] = []
     start = None
     for k in range(int(steps)):
-        t0 = time.perf_counter()
+        clock = [time.perf_counter()]
         plate = first[0] if first is not None and k == 0 else make_plate(geometry)
         dofs = plate.W.dofmap.index_map.size_global * plate.W.dofmap.index_map_bs
         if max_dofs is not None and dofs > max_dofs and out:
             break
+        phases = {"plate": _lap(clock)}
         if start is not None:
             start = transfer_state(start, plate) if transfer else None
+        phases["transfer"] = _lap(clock)
         state = first[1] if first is not None and k == 0 else solve(plate, start)
+        phases["solve"] = _lap(clock)
         eta2 = indicator(plate, state, kind)
+        phases["indicator"] = _lap(clock)
         cells = geometry.mesh.topology.index_map(2).size_global
         step = AdaptStep(geometry, plate, state, total(eta2), dofs, cells,
-                         time.perf_counter() - t0)
+                         clock[-1] - clock[0], phases)
         out.append(step)
         if log is not None and comm.rank == 0:
             log(f"adapt step {k}: {dofs} unknowns, {cells} cells, eta = {step.eta:.4e}, "
                 f"{step.seconds:.2f} s")
-        if k == steps - 1:
+        if k == steps - 1 or (until is not None and until(step)):
             break
-        t1 = time.perf_counter()
-        geometry = refine_geometry(geometry, dorfler_mark(eta2, fraction), boundary)
-        step.seconds += time.perf_counter() - t1
+        clock.append(time.perf_counter())
+        geometry = refine_geometry(geometry, dorfler_mark(eta2, fraction, least), boundary)
+        phases["refine"] = _lap(clock)
+        step.seconds += phases["refine"]
         start = state
     return out

@@ -1,0 +1,151 @@
+"""The adaptive loop's cost against one solve on its final mesh (issue 23 item 3), in one run.
+
+Dipole (benchmarks/time_to_accuracy.py: P3 on the curved unit disc, `residual_h1`, Dörfler
+0.8, from h 0.2) until the relative H1 error of Phi is below 6e-5: the loop's cumulative time
+(every plate, solve, indicator, marking and refinement) over the time of one solve on its final
+mesh (a new plate on that mesh and its solve, as a user who had the mesh would pay), against
+the target 1.7. Variants: Dörfler's set alone (the loop of docs/PERFORMANCE.md, about 2x
+unknowns per step) and with at least a fraction `least` of the cells marked (fewer, larger
+steps). The dipole's flat state is linear: its Newton from the transferred state (warm) is
+measured beside the one from zero.
+
+edge1 (the buckled, nonlinear state; P2 from h 0.2): Newton iterations on each refined mesh
+from the transferred state (warm) against a cold start (buckled_state: the buckling mode and
+Newton from it, as on the first mesh).
+
+Usage: ``./fvk-env python3 benchmarks/adaptive_loop.py [--quick]`` (also under mpirun).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+from mpi4py import MPI
+
+from benchmarks.time_to_accuracy import (
+    DIPOLE_S,
+    dipole_errors,
+    dipole_geometry,
+    dipole_plate,
+    dipole_solve,
+    edge1_geometry,
+    edge1_plate,
+    edge1_solve,
+)
+from fvk_dolfinx.analysis.adaptivity import adapt
+from fvk_dolfinx.analysis.buckling import buckled_state
+from fvk_dolfinx.geometry import circle_projection
+
+TARGET_H1, TARGET_RATIO = 6e-5, 1.7
+DIPOLE_OPTIONS = {"snes_rtol": 1e-8, "snes_lag_jacobian": 1000}
+
+
+def warm_dipole_solve(plate, start=None):
+    """The dipole's flat state by Newton from the transferred state (from zero on mesh 0)."""
+    return plate.solve(initial=start, snes_options=DIPOLE_OPTIONS)
+
+
+def dipole_loop(comm, fraction, least, warm, steps, target=TARGET_H1):
+    """The loop's rows (one per mesh, stopping at the first below the H1 target) and the
+    seconds of one solve on its final mesh."""
+    errors = {}
+
+    def reached(step):  # outside the step's seconds
+        errors[step.dofs] = dipole_errors(step.plate)["h1"]
+        return errors[step.dofs] <= target
+
+    out = adapt(dipole_geometry(comm, 0.2, 2), lambda g: dipole_plate(g, 3), steps=steps,
+                solve=warm_dipole_solve if warm else dipole_solve, kind="residual_h1",
+                fraction=fraction, boundary=circle_projection(), transfer=warm, least=least,
+                until=reached)
+    rows = [{"dofs": s.dofs, "its": s.state.iterations, "seconds": s.seconds,
+             "h1": errors[s.dofs], **s.extra} for s in out]
+    t0 = time.perf_counter()
+    plate = dipole_plate(out[-1].geometry, 3)
+    dipole_solve(plate)
+    final = time.perf_counter() - t0
+    for s in out:
+        s.plate.destroy()
+    plate.destroy()
+    return rows, final
+
+
+def edge1_loop(comm, steps, least):
+    """edge1's loop from the transferred state, and a cold Newton (buckled_state) on each of its
+    refined meshes: (dofs, warm iterations, warm seconds, cold iterations, cold seconds)."""
+    out = adapt(edge1_geometry(comm, 0.2), edge1_plate, steps=steps, solve=edge1_solve,
+                kind="max_deflection", least=least)
+    rows = []
+    for s in out[1:]:
+        t0 = time.perf_counter()
+        cold = buckled_state(s.plate, 1.0, signs=(1,), log=lambda m: None)[0]
+        seconds = time.perf_counter() - t0
+        rows.append((s.dofs, s.state.iterations, s.extra["solve"], cold.iterations, seconds,
+                     abs(cold.max_abs_deflection() - s.state.max_abs_deflection())))
+    for s in out:
+        s.plate.destroy()
+    return rows
+
+
+def _print_dipole(say, name, rows, final, target):
+    total = sum(r["seconds"] for r in rows)
+    say(f"\ndipole, {name}:")
+    say("| step | unknowns | Newton its | plate + transfer + solve / indicator / refine (s) "
+        "| s this step | cumulative (s) | H1 error |")
+    say("|---|---|---|---|---|---|---|")
+    cumulative = 0.0
+    for k, r in enumerate(rows):
+        cumulative += r["seconds"]
+        say(f"| {k} | {r['dofs']} | {r['its']} | {r['plate'] + r['transfer'] + r['solve']:.2f} "
+            f"/ {r['indicator']:.2f} / {r.get('refine', 0.0):.2f} | {r['seconds']:.2f} | "
+            f"{cumulative:.2f} | {r['h1']:.2e} |")
+    ratio = total / final
+    verdict = "met" if ratio <= TARGET_RATIO and rows[-1]["h1"] <= target else "not met"
+    say(f"one solve on the final mesh ({rows[-1]['dofs']} unknowns): {final:.2f} s; loop "
+        f"{total:.2f} s in {len(rows)} solves; ratio {ratio:.2f} (target <= {TARGET_RATIO}): "
+        f"{verdict}")
+    return name, rows, total, final, ratio, verdict
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="a coarse target (a smoke run)")
+    args = parser.parse_args()
+    comm = MPI.COMM_WORLD
+
+    def say(*a):
+        if comm.rank == 0:
+            print(*a, flush=True)
+
+    load = os.getloadavg()
+    say(f"load average at start: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
+        f"({os.cpu_count()} cores), {comm.size} rank(s); dipole strength {DIPOLE_S}")
+    target = 1e-3 if args.quick else TARGET_H1
+    dipole_loop(comm, 0.8, 0.0, False, 2, 1.0)  # warm-up: the forms' JIT compilation
+    summary = []
+    for fraction, least, warm in ((0.8, 0.0, False), (0.95, 0.0, False), (0.8, 0.3, False),
+                                  (0.8, 0.5, False), (0.8, 0.5, True)):
+        name = (f"Dörfler {fraction}" + (f", least {least} of the cells" if least else " alone")
+                + (", warm Newton" if warm else ""))
+        rows, final = dipole_loop(comm, fraction, least, warm, 12, target)
+        summary.append(_print_dipole(say, name, rows, final, target))
+    say("\nsummary (dipole, H1 error of Phi to "
+        f"{target:g}): variant | solves | final unknowns | loop s | one final solve s | ratio "
+        "| verdict")
+    for name, rows, total, final, ratio, verdict in summary:
+        say(f"| {name} | {len(rows)} | {rows[-1]['dofs']} | {total:.2f} | {final:.2f} | "
+            f"{ratio:.2f} | {verdict} |")
+    say("\nedge1 (P2, buckled, goal-oriented, least 0.3): per refined mesh")
+    say("| unknowns | warm Newton its | warm solve s | cold its (mode + Newton) | cold s | "
+        "max abs w warm - cold |")
+    say("|---|---|---|---|---|---|")
+    for row in edge1_loop(comm, 2 if args.quick else 4, 0.3):
+        say("| {} | {} | {:.2f} | {} | {:.2f} | {:.1e} |".format(*row))
+    load = os.getloadavg()
+    say(f"load average at end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
