@@ -260,7 +260,8 @@ def keep_partition(comm: MPI.Comm):
 
     def partition(_comm, _parts, _cell_types, cells):
         n = sum(len(c) for c in cells) // 3  # triangles: the cells' vertices, 3 per cell
-        return dolfinx.graph.adjacencylist(np.full(n, rank, dtype=np.int32))
+        dest = dolfinx.graph.adjacencylist(np.full(n, rank, dtype=np.int32))
+        return getattr(dest, "_cpp_object", dest)  # 0.11: the C++ list inside the wrapper
 
     return partition
 
