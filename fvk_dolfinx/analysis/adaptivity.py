@@ -43,8 +43,11 @@ included, which the energy indicator has to leave out). On edge1 its signed sum 
 dominated by the dislocation core's non-converging energy, marks only the core.
 
 Refinement is :func:`fvk_dolfinx.geometry.refine_geometry` (tags and names kept, curved
-meshes through their straight skeleton); :func:`adapt` solves, estimates, marks and
-refines in turn.
+meshes through their straight skeleton, distributed: no rank gathers the mesh); :func:`adapt`
+solves, estimates, marks and refines in turn, the previous state interpolated as Newton's start
+(``transfer``), optionally in larger steps (``least``: a minimum share of cells marked; the
+loop's cost over its last solve is about r / (r - 1) for a growth r of the unknowns per step,
+docs/PERFORMANCE.md) and until a criterion holds (``until``).
 """
 
 from __future__ import annotations
