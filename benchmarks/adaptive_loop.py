@@ -47,7 +47,7 @@ def warm_dipole_solve(plate, start=None):
     return plate.solve(initial=start, snes_options=DIPOLE_OPTIONS)
 
 
-def dipole_loop(comm, fraction, least, warm, steps, target=TARGET_H1):
+def dipole_loop(comm, fraction, least, warm, steps, target=TARGET_H1, deep=0.0):
     """The loop's rows (one per mesh, stopping at the first below the H1 target) and the
     seconds of one solve on its final mesh."""
     errors = {}
@@ -59,7 +59,7 @@ def dipole_loop(comm, fraction, least, warm, steps, target=TARGET_H1):
     out = adapt(dipole_geometry(comm, 0.2, 2), lambda g: dipole_plate(g, 3), steps=steps,
                 solve=warm_dipole_solve if warm else dipole_solve, kind="residual_h1",
                 fraction=fraction, boundary=circle_projection(), transfer=warm, least=least,
-                until=reached)
+                deep=deep, until=reached)
     rows = [{"dofs": s.dofs, "its": s.state.iterations, "seconds": s.seconds,
              "h1": errors[s.dofs], **s.extra} for s in out]
     t0 = time.perf_counter()
@@ -125,11 +125,13 @@ def main():
     target = 1e-3 if args.quick else TARGET_H1
     dipole_loop(comm, 0.8, 0.0, False, 2, 1.0)  # warm-up: the forms' JIT compilation
     summary = []
-    for fraction, least, warm in ((0.8, 0.0, False), (0.95, 0.0, False), (0.8, 0.3, False),
-                                  (0.8, 0.5, False), (0.8, 0.5, True)):
-        name = (f"Dörfler {fraction}" + (f", least {least} of the cells" if least else " alone")
-                + (", warm Newton" if warm else ""))
-        rows, final = dipole_loop(comm, fraction, least, warm, 12, target)
+    for fraction, least, warm, deep in ((0.8, 0.0, False, 0.0), (0.95, 0.0, False, 0.0),
+                                        (0.8, 0.3, False, 0.0), (0.8, 0.5, False, 0.0),
+                                        (0.8, 0.5, True, 0.0), (0.8, 0.0, False, 0.5)):
+        name = (f"Dörfler {fraction}" + (f", least {least} of the cells" if least else "")
+                + (f", deep {deep} (refined twice)" if deep else "")
+                + (", warm Newton" if warm else "") + ("" if least or deep else " alone"))
+        rows, final = dipole_loop(comm, fraction, least, warm, 12, target, deep)
         summary.append(_print_dipole(say, name, rows, final, target))
     say("\nsummary (dipole, H1 error of Phi to "
         f"{target:g}): variant | solves | final unknowns | loop s | one final solve s | ratio "

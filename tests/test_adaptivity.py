@@ -109,13 +109,23 @@ def test_refinement_keeps_tags_and_names(comm, monkeypatch):
 @pytest.mark.parametrize("order", [1, 2])
 def test_refining_a_disc_refines_its_boundary(comm, order):
     """Uniform refinement with the circle projection: the area error of the disc falls like
-    h^2 (polygon, 4x per halving) or h^4 (curved, 16x; measured 15.5x), as for a new mesh."""
+    h^2 (polygon, 4x per halving) or h^4 (curved, 16x; measured 15.5x), as for a new mesh;
+    ``twice`` (two bisections in one call) gives 16 children per cell and the squared factor."""
     geo = disc(comm, h=0.3, order=order)
     e0 = abs(geo.area() - math.pi)
     geo = refine_geometry(geo, boundary=circle_projection())
     e1 = abs(geo.area() - math.pi)
     say(comm, f"\n[disc order {order}] area errors {e0:.3e} -> {e1:.3e}")
     assert e0 / e1 > (3.5 if order == 1 else 13.0)
+    # twice: two bisections in one call, as two calls (16 children; the error of h / 4)
+    coarse = disc(comm, h=0.3, order=order)
+    n0 = coarse.mesh.topology.index_map(2).size_global
+    all_cells = np.arange(coarse.mesh.topology.index_map(2).size_local, dtype=np.int32)
+    geo2 = refine_geometry(coarse, boundary=circle_projection(), twice=all_cells)
+    e2 = abs(geo2.area() - math.pi)
+    say(comm, f"[disc order {order} twice] {e2:.3e}")
+    assert geo2.mesh.topology.index_map(2).size_global == 16 * n0
+    assert e0 / e2 > (3.5**2 if order == 1 else 13.0**2)
 
 
 def test_dorfler_marking_is_minimal_and_global(comm):

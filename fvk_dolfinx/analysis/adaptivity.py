@@ -437,7 +437,7 @@ def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction:
           max_dofs: int | None = None, solve: Callable | None = None,
           kind: str = "residual", boundary: Callable | None = None,
           log: Callable | None = None, first: tuple | None = None,
-          transfer: bool = True, least: float = 0.0,
+          transfer: bool = True, least: float = 0.0, deep: float = 0.0,
           until: Callable | None = None) -> list[AdaptStep]:
     """Solve, estimate, mark (Dörfler), refine; repeat.
 
@@ -461,6 +461,9 @@ def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction:
             None on every mesh, for a linear problem such as a flat state).
         least: mark at least this fraction of the cells (:func:`dorfler_mark`): fewer, larger
             steps, so that the loop costs little more than its last solve.
+        deep: refine twice (h / 4) the Dörfler set of this fraction of eta^2 (0: none; at
+            most ``fraction``): the cells that carry most of the estimate, e.g. around a point
+            singularity, whose grading then needs half the solves.
         until: optional ``step -> bool``: stop after the first step where it is true (e.g. an
             error below a target; its own time is not counted in the step's seconds).
 
@@ -477,6 +480,8 @@ def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction:
     if not 0.0 < fraction <= 1.0:
         raise ValueError(f"fraction = {fraction!r} is not allowed; Dörfler's parameter must be "
                          "in (0, 1]")
+    if not 0.0 <= deep <= fraction:
+        raise ValueError(f"deep = {deep!r} is not allowed; it must be in [0, fraction]")
     solve = solve or _default_solve
     comm = geometry.comm
     out: list[AdaptStep] = []
@@ -505,7 +510,9 @@ def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction:
         if k == steps - 1 or (until is not None and until(step)):
             break
         clock.append(time.perf_counter())
-        geometry = refine_geometry(geometry, dorfler_mark(eta2, fraction, least), boundary)
+        twice = dorfler_mark(eta2, deep) if deep > 0.0 else None
+        geometry = refine_geometry(geometry, dorfler_mark(eta2, fraction, least), boundary,
+                                   twice)
         phases["refine"] = _lap(clock)
         step.seconds += phases["refine"]
         start = state

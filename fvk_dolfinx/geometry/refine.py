@@ -28,6 +28,7 @@ import ufl
 from fvk_dolfinx import compat
 from fvk_dolfinx.geometry.geometry import Geometry, make_geometry
 from fvk_dolfinx.geometry.holes import HoledGeometry, with_holes
+from fvk_dolfinx.utils import global_max
 
 __all__ = ["circle_projection", "refine_geometry"]
 
@@ -78,18 +79,28 @@ def _cell_table(geometry: Geometry, n_owned: int) -> np.ndarray:
     return tag
 
 
-def _child_tags(fine, parent, parent_facet, cell_tag, facet_table):
-    """Tags of the refined local cells (per cell, -1: none) and of its owned facets (indices,
-    values), from the parents' (``parent``: the parent row of each fine cell, in cell order)."""
+def _plaza_pass(mesh, flag, facet_table):
+    """One Plaza bisection of the flagged cells of a straight mesh without ghosts: (refined
+    mesh, the parent cell of each refined cell in cell order, the refined cells' facet table)."""
+    mesh.topology.create_entities(1)
+    c2e = mesh.topology.connectivity(2, 1).array.reshape(-1, 3)
+    edges = np.unique(c2e[flag].ravel()).astype(np.int32)
+    fine, parent_cell, parent_facet = compat.refine_serial(mesh, edges)
+    fine.topology.create_entities(1)
     k = _local_input_index(fine)  # refine's parent arrays follow its own (input) cell order
-    cells = cell_tag[parent]
+    parent = np.asarray(parent_cell)[k]
+    local = np.asarray(parent_facet, dtype=np.int64).reshape(-1, 3)[k]  # (cells, 3), -1: inside
+    table = np.where(local >= 0, facet_table[parent[:, None], np.maximum(local, 0)], -1)
+    return fine, parent, table
+
+
+def _owned_facet_tags(fine, table):
+    """(indices, values) of the tagged owned facets from a per-cell facet table."""
     fine.topology.create_connectivity(2, 1)
     c2f = fine.topology.connectivity(2, 1).array.reshape(-1, 3)
-    local = np.asarray(parent_facet, dtype=np.int64).reshape(-1, 3)[k]  # (cells, 3), -1: inside
-    values = np.where(local >= 0, facet_table[parent[:, None], np.maximum(local, 0)], -1)
-    keep = (values >= 0) & (c2f < fine.topology.index_map(1).size_local)
+    keep = (table >= 0) & (c2f < fine.topology.index_map(1).size_local)
     facets, first = np.unique(c2f[keep], return_index=True)
-    return cells, facets.astype(np.int32), values[keep][first].astype(np.int32)
+    return facets.astype(np.int32), table[keep][first].astype(np.int32)
 
 
 def _curved_nodes(fine, parent, parent_nodes) -> tuple[np.ndarray, np.ndarray]:
@@ -174,28 +185,25 @@ def _global_nodes(fine, order):
     return np.concatenate(out), np.concatenate(owned)
 
 
-def _refine_local(geometry: Geometry, marked: np.ndarray, order: int, boundary):
-    """This rank's refined cells: (cells and tagged facets as global node numbers, owned
-    node coordinates in that numbering, cell tag per cell, facet values)."""
+def _refine_local(geometry: Geometry, depth: np.ndarray, order: int, boundary):
+    """This rank's refined cells (each owned cell bisected ``depth`` times: its children
+    ``depth - 1`` times more): (cells and tagged facets as global node numbers, owned node
+    coordinates in that numbering, cell tag per cell, facet values). Collective."""
     msh = geometry.mesh
     n_owned = msh.topology.index_map(2).size_local
-    skeleton, src = _skeleton(msh)  # src: the cell of msh of each skeleton cell
-    flag = np.zeros(n_owned, dtype=bool)
-    flag[marked] = True
-    skeleton.topology.create_entities(1)
-    c2e = skeleton.topology.connectivity(2, 1).array.reshape(-1, 3)
-    edges = np.unique(c2e[flag[src]].ravel()).astype(np.int32)
-    fine, parent_cell, parent_facet = compat.refine_serial(skeleton, edges)
-    fine.topology.create_entities(1)
-    parent = src[np.asarray(parent_cell)[_local_input_index(fine)]]  # cell of msh per fine cell
-    cell_values, facets, facet_values = _child_tags(
-        fine, parent, parent_facet, _cell_table(geometry, n_owned),
-        _facet_table(geometry, n_owned))
+    fine, src = _skeleton(msh)  # src: the cell of msh of each skeleton cell
+    table = _facet_table(geometry, n_owned)[src]
+    depth = depth[src]
+    for _ in range(int(global_max(msh.comm, float(depth.max(initial=0))))):  # same on all ranks
+        fine, parent, table = _plaza_pass(fine, depth > 0, table)
+        src, depth = src[parent], np.maximum(depth[parent] - 1, 0)
+    cell_values = _cell_table(geometry, n_owned)[src]
+    facets, facet_values = _owned_facet_tags(fine, table)
     if order == 1:
         cells, x = compat.geometry_dofmap(fine).astype(np.int64), fine.geometry.x[:, :2].copy()
     else:
         parent_nodes = msh.geometry.x[compat.geometry_dofmap(msh)[:n_owned]][:, :, :2]
-        cells, x = _curved_nodes(fine, parent, parent_nodes)
+        cells, x = _curved_nodes(fine, src, parent_nodes)
     if boundary is not None:
         _project_boundary(fine, x, order, boundary)
     fine.topology.create_connectivity(1, 2)
@@ -223,7 +231,8 @@ def _distribute(comm, order, local):
 
 
 def refine_geometry(geometry: Geometry, marked: np.ndarray | None = None,
-                    boundary: Callable | None = None) -> Geometry:
+                    boundary: Callable | None = None,
+                    twice: np.ndarray | None = None) -> Geometry:
     """The Geometry with the marked cells bisected (all cells if None), tags and names kept.
 
     Args:
@@ -235,6 +244,10 @@ def refine_geometry(geometry: Geometry, marked: np.ndarray | None = None,
             so that refinement also refines the boundary's geometry (without it, new boundary
             nodes stay on the coarse mesh's boundary: the geometric error stays that of the
             first mesh).
+        twice: optional local indices of owned cells refined twice (their children bisected
+            again before the mesh is rebuilt: h / 4 there in one call; e.g. the cells that
+            carry most of the indicator, :func:`fvk_dolfinx.analysis.adaptivity.adapt`'s
+            ``deep``).
 
     Returns:
         A new Geometry (distributed again, ghosted by shared facets) with the same regions,
@@ -247,10 +260,15 @@ def refine_geometry(geometry: Geometry, marked: np.ndarray | None = None,
         raise ValueError(f"refine_geometry: geometric order {order} is not supported (1 or 2)")
     n_owned = msh.topology.index_map(msh.topology.dim).size_local
     marked = np.arange(n_owned, dtype=np.int32) if marked is None else np.asarray(marked)
-    if len(marked) and (marked.min() < 0 or marked.max() >= n_owned):
-        raise ValueError(f"marked cells must be owned local cells in [0, {n_owned})")
+    twice = np.zeros(0, dtype=np.int32) if twice is None else np.asarray(twice)
+    for cells in (marked, twice):
+        if len(cells) and (cells.min() < 0 or cells.max() >= n_owned):
+            raise ValueError(f"marked cells must be owned local cells in [0, {n_owned})")
+    depth = np.zeros(n_owned, dtype=np.int32)
+    depth[marked] = 1
+    depth[twice] = 2
     mesh, cell_tags, facet_tags = _distribute(
-        msh.comm, order, _refine_local(geometry, marked, order, boundary))
+        msh.comm, order, _refine_local(geometry, depth, order, boundary))
     meta = {"regions": dict(geometry.regions), "edges": dict(geometry.edges),
             "curves": dict(geometry.curves), "points": dict(geometry.points)}
     refined = make_geometry(msh.comm, mesh, cell_tags, facet_tags, meta)
