@@ -5,14 +5,16 @@ than its share. Each rank builds the straight (P1) skeleton of its owned cells (
 ghosts: :func:`fvk_dolfinx.compat.keep_partition`), bisects the marked cells with DOLFINx's
 Plaza refinement without redistributing (the refinement is made conforming across ranks by
 DOLFINx), and hands the refined local cells to ``create_mesh`` with the shared-facet
-partitioner, which balances them again and rebuilds the ghost layer (DOLFINx 0.9 refines only
-meshes without ghosts into meshes without ghosts, and transfers tags on a serial mesh only).
-Cell and facet tags follow their parent cells and facets through the parent maps Plaza
-returns (a child cell: its parent's tag; a child facet: the tag of the parent's facet it lies
-on), carried as node lists into the new distribution; named points stay vertices (refinement
-only adds vertices). A curved (order-2) mesh is refined through its skeleton: every node of a
-child cell is placed by its parent's quadratic map, so that new boundary vertices and the
-children's edge midpoints lie on the curved parent edges. A ``boundary`` map (e.g.
+partitioner, which balances them again and rebuilds the ghost layer (DOLFINx 0.9's refinement
+returns meshes without ghosts and transfers tags on a serial mesh only; 0.11 could refine a
+ghosted straight mesh in place, but keeping the partition piles new cells onto the ranks that
+hold the defects, docs/PERFORMANCE.md). Cell and facet tags follow their parent cells and
+facets through the parent maps Plaza returns (a child cell: its parent's tag; a child facet:
+the tag of the parent's facet it lies on; composed over the passes when cells are bisected
+twice), carried as node lists into the new distribution; named points stay vertices
+(refinement only adds vertices). A curved (order-2) mesh is refined through its skeleton:
+every node of a child cell is placed by its parent's quadratic map, so that new boundary
+vertices and the children's edge midpoints lie on the curved parent edges. A ``boundary`` map (e.g.
 :func:`circle_projection`) moves the new boundary nodes onto the true boundary.
 """
 
