@@ -6,7 +6,8 @@ Dipole (benchmarks/time_to_accuracy.py: P3 on the curved unit disc, `residual_h1
 mesh (a new plate on that mesh and its solve, as a user who had the mesh would pay), against
 the target 1.7. Variants: Dörfler's set alone (the loop of docs/PERFORMANCE.md, about 2x
 unknowns per step), Dörfler 0.95, with at least a fraction `least` of the cells marked
-(fewer, larger steps), and with the cells of the Dörfler set of 0.5 bisected twice (`deep`). The dipole's flat state is linear: its Newton from the transferred state (warm) is
+(fewer, larger steps), and with the cells of the Dörfler set of 0.5 bisected twice
+(`deep`). The dipole's flat state is linear: its Newton from the transferred state (warm) is
 measured beside the one from zero.
 
 edge1 (the buckled, nonlinear state; P2 from h 0.2): Newton iterations on each refined mesh
