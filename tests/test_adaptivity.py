@@ -29,6 +29,7 @@ from fvk_dolfinx.analysis.adaptivity import (
     indicator,
     total,
 )
+from fvk_dolfinx.analysis.buckling import buckled_state
 from fvk_dolfinx.cases import CaseError, load_case, run_case
 from fvk_dolfinx.geometry import (
     Circle,
@@ -55,10 +56,29 @@ def _near_centre(geo, radius=0.4):
     return np.flatnonzero(np.linalg.norm(x - 1.0, axis=1) < radius).astype(np.int32)
 
 
-def test_refinement_keeps_tags_and_names(comm):
+def _tag_counts(tags, comm):
+    """The global number of entities per tag value (owned entities only)."""
+    n_owned = tags.topology.index_map(tags.dim).size_local
+    values = tags.values[tags.indices < n_owned]
+    return {int(v): comm.allreduce(int((values == v).sum()), op=MPI.SUM)
+            for v in comm.allreduce(set(values.tolist()), op=MPI.BOR)}
+
+
+def test_refinement_keeps_tags_and_names(comm, monkeypatch):
     """A rectangle with a region, an interior curve and points, refined twice near its centre:
     areas and lengths of every named part unchanged (straight: to round-off), points still
-    vertices, more cells; and the same global mesh on any number of ranks (COMM_SELF)."""
+    vertices, more cells; the same global mesh and tag counts on any number of ranks
+    (COMM_SELF), and no gather: on 2 ranks each rank refines and ends with about its half of
+    the cells (at most 60 %; the former rank-0 refinement refined all of them on rank 0)."""
+    refined_here = []  # cells each call of the Plaza refinement makes on this rank
+    plaza = compat.refine_serial
+
+    def spy(msh, edges):
+        out = plaza(msh, edges)
+        refined_here.append(out[0].topology.index_map(2).size_local)
+        return out
+
+    monkeypatch.setattr(compat, "refine_serial", spy)
     kw = dict(h=0.25, points={"c": (1.0, 1.0), "p": (0.5, 1.5)},
               curves={"cut": Segment((0.2, 0.3), (1.7, 0.4))},
               regions={"disk": Circle((1.0, 1.0), 0.3)})
@@ -78,21 +98,34 @@ def test_refinement_keeps_tags_and_names(comm):
         assert cells > 1.5 * cells0
         owners = [geo.vertex(n)[0] for n in ("c", "p")]
         assert all(o >= 0 for o in owners)
-        counts.append(cells)
-    say(comm, f"\n[refine] cells {counts}")
+        if c.size > 1:
+            assert geo.mesh.topology.index_map(2).size_local < 0.6 * 2 / c.size * cells
+            assert refined_here[-1] < 0.6 * 2 / c.size * cells
+        counts.append((cells, _tag_counts(geo.cell_tags, c), _tag_counts(geo.facet_tags, c)))
+    say(comm, f"\n[refine] cells and tag counts {counts}")
     assert counts[0] == counts[1]
 
 
 @pytest.mark.parametrize("order", [1, 2])
 def test_refining_a_disc_refines_its_boundary(comm, order):
     """Uniform refinement with the circle projection: the area error of the disc falls like
-    h^2 (polygon, 4x per halving) or h^4 (curved, 16x; measured 15.5x), as for a new mesh."""
+    h^2 (polygon, 4x per halving) or h^4 (curved, 16x; measured 15.5x), as for a new mesh;
+    ``twice`` (two bisections in one call) gives 16 children per cell and the squared factor."""
     geo = disc(comm, h=0.3, order=order)
     e0 = abs(geo.area() - math.pi)
     geo = refine_geometry(geo, boundary=circle_projection())
     e1 = abs(geo.area() - math.pi)
     say(comm, f"\n[disc order {order}] area errors {e0:.3e} -> {e1:.3e}")
     assert e0 / e1 > (3.5 if order == 1 else 13.0)
+    # twice: two bisections in one call, as two calls (16 children; the error of h / 4)
+    coarse = disc(comm, h=0.3, order=order)
+    n0 = coarse.mesh.topology.index_map(2).size_global
+    all_cells = np.arange(coarse.mesh.topology.index_map(2).size_local, dtype=np.int32)
+    geo2 = refine_geometry(coarse, boundary=circle_projection(), twice=all_cells)
+    e2 = abs(geo2.area() - math.pi)
+    say(comm, f"[disc order {order} twice] {e2:.3e}")
+    assert geo2.mesh.topology.index_map(2).size_global == 16 * n0
+    assert e0 / e2 > (3.5**2 if order == 1 else 13.0**2)
 
 
 def test_dorfler_marking_is_minimal_and_global(comm):
@@ -112,6 +145,18 @@ def test_dorfler_marking_is_minimal_and_global(comm):
         assert s - smallest < theta * tot
     with pytest.raises(ValueError, match="fraction = 1.5"):
         dorfler_mark(eta2, 1.5)
+    # least: at least that share of all cells, the largest first, and the Dörfler set in it
+    n_cells = comm.allreduce(len(values), op=MPI.SUM)
+    dorfler = dorfler_mark(eta2, 0.3)
+    for least in (0.4, 0.7):
+        marked = dorfler_mark(eta2, 0.3, least)
+        n_marked = comm.allreduce(len(marked), op=MPI.SUM)
+        left = comm.allreduce(float(np.delete(values, marked).max(initial=0.0)), op=MPI.MAX)
+        assert least * n_cells <= n_marked < least * n_cells + 0.02 * n_cells  # ties: few
+        assert np.isin(dorfler, marked).all()
+        assert left <= comm.allreduce(float(values[marked].min()), op=MPI.MIN)
+    with pytest.raises(ValueError, match="least = 2"):
+        dorfler_mark(eta2, 0.3, 2)
     plate.destroy()
 
 
@@ -134,29 +179,39 @@ def test_adaptive_dipole_reaches_the_optimal_rate():
 
 def test_adaptive_loop_two_ranks_equal_serial(comm):
     """Two steps of the loop (P2, curved dipole) on COMM_WORLD and on COMM_SELF: the same
-    unknowns on each mesh (Dörfler marks the same global set) and energies to 1e-9."""
+    unknowns on each mesh (Dörfler marks the same global set), the same tag counts and
+    energies to 1e-9; each step's phases timed."""
     runs = []
     for c in (comm, MPI.COMM_SELF):
         steps = adapt(dipole_geometry(c, 0.25, 2), lambda g: dipole_plate(g, 2), steps=3,
                       solve=dipole_solve, boundary=circle_projection(), transfer=False)
-        runs.append([(s.dofs, s.plate.energies()["stretching"]) for s in steps])
+        runs.append([(s.dofs, s.plate.energies()["stretching"],
+                      _tag_counts(s.geometry.facet_tags, c)) for s in steps])
+        assert set(steps[0].extra) == {"plate", "transfer", "solve", "indicator", "refine"}
+        assert sum(steps[0].extra.values()) == pytest.approx(steps[0].seconds, rel=0.05)
     say(comm, f"\n[adaptive ranks] {runs}")
-    for (n0, e0), (n1, e1) in zip(*runs):
-        assert n0 == n1 and e0 == pytest.approx(e1, rel=1e-9)
+    for (n0, e0, t0), (n1, e1, t1) in zip(*runs):
+        assert n0 == n1 and e0 == pytest.approx(e1, rel=1e-9) and t0 == t1
     assert runs[0][-1][0] > runs[0][0][0]
 
 
 def test_buckled_state_carried_to_refined_meshes(comm):
     """edge1 (b = 0.025, h = 0.25 start): the buckled state, interpolated onto each refined
     mesh, is Newton's start there and stays on the buckled, stable branch (max|w| > 0.1, as the
-    0.13 of the paper's mesh) in few iterations (measured 3-4)."""
-    steps = adapt(edge1_geometry(comm, 0.25), edge1_plate, steps=3, solve=edge1_solve)
+    0.13 of the paper's mesh) in few iterations (measured 3-4), fewer than a cold start on the
+    last mesh (its buckling mode, then Newton: measured 5), to the same state; the loop stops
+    where ``until`` says."""
+    steps = adapt(edge1_geometry(comm, 0.25), edge1_plate, steps=5, solve=edge1_solve,
+                  until=lambda s: s.dofs > 1000)
     ws = [s.state.max_abs_deflection() for s in steps]
     its = [s.state.iterations for s in steps[1:]]
-    say(comm, f"\n[adaptive edge1] max|w| {ws}, iterations {its}, "
+    cold = buckled_state(steps[-1].plate, 1.0, signs=(1,), log=lambda m: None)[0]
+    say(comm, f"\n[adaptive edge1] max|w| {ws}, iterations {its}, cold {cold.iterations}, "
         f"unknowns {[s.dofs for s in steps]}")
+    assert steps[-1].dofs > 1000 and all(s.dofs <= 1000 for s in steps[:-1])
     assert all(w > 0.1 for w in ws)
-    assert all(i <= 6 for i in its)
+    assert all(i <= 6 for i in its) and its[-1] < cold.iterations
+    assert cold.max_abs_deflection() == pytest.approx(ws[-1], rel=1e-8)
     assert steps[-1].state.stability == 0
 
 
