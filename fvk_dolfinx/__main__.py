@@ -3,7 +3,9 @@
 Commands:
     run CASE.toml [CASE.toml ...]   check every file and output folder, then run each case
     check CASE.toml [...]           check the files only (no meshing); prints the cell estimate
-    resume CASE.toml                continue a [continuation] case from its checkpoint
+    resume CASE.toml                continue a [continuation] or [dynamics] case from its
+                                    checkpoint in the output folder (to the case file's
+                                    target / t_end and max_steps as they are now)
 
 Options of ``run``: ``--output DIR`` (default ``output/NAME``; with several cases
 ``DIR/NAME``), ``--overwrite`` (replace an earlier run there), ``--quiet``, ``--h H`` (override
@@ -80,8 +82,9 @@ def _parser() -> argparse.ArgumentParser:
                          formatter_class=fmt)
     run.add_argument("cases", nargs="+", type=pathlib.Path, help="TOML case files")
     _add_run_options(run, overwrite=True)
-    resume = sub.add_parser("resume", help="continue a [continuation] case from its checkpoint "
-                            "in the output folder", epilog=_epilog(), formatter_class=fmt)
+    resume = sub.add_parser("resume", help="continue a [continuation] or [dynamics] case from "
+                            "its checkpoint in the output folder", epilog=_epilog(),
+                            formatter_class=fmt)
     resume.add_argument("cases", nargs=1, type=pathlib.Path, help="the TOML case file")
     _add_run_options(resume, overwrite=False)
     check = sub.add_parser("check", help="check case files without running them",

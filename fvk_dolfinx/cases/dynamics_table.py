@@ -12,7 +12,11 @@ the kinetic law ``v = M F`` from t = 0 to ``t_end``
 
 The run writes ``NAME_trajectory.csv``, ``NAME_dynamics.json``, ``NAME_paths.png``, the
 checkpoint and the fields at ``field_times`` into the output folder; the summary's
-``dynamics`` entry has the reason it ended, the events and the survivors.
+``dynamics`` entry has the reason it ended, the events and the survivors. ``python3 -m
+fvk_dolfinx resume CASE.toml -o DIR`` goes on from the checkpoint (``NAME_dynamics_checkpoint.json``
+and ``NAME_dynamics_state.npz``, rewritten at every accepted step) to ``t_end`` / ``max_steps``
+of the case file as it is now (so a run stopped by a small ``max_steps`` or ``t_end`` can be
+continued with larger ones); same ``--h``, any number of ranks.
 """
 
 from __future__ import annotations
@@ -65,8 +69,11 @@ def check_dynamics(ck: Checker, data: Any, continuation: bool) -> dict | None:
     return out
 
 
-def run_dynamics(case, factory, defects, out_dir, log) -> tuple[Any, dict]:
-    """The case's ``[dynamics]`` run: (last state, the summary's ``dynamics`` entry)."""
+def run_dynamics(case, factory, defects, out_dir, log, resume: bool = False
+                 ) -> tuple[Any, dict]:
+    """The case's ``[dynamics]`` run: (last state, the summary's ``dynamics`` entry); with
+    ``resume`` it goes on from the checkpoint in ``out_dir`` (``python3 -m fvk_dolfinx
+    resume``), ``defects`` being the case's initial list."""
     s = case.dynamics
     traj = evolve_defects(
         factory, defects, s["t_end"],
@@ -75,7 +82,7 @@ def run_dynamics(case, factory, defects, out_dir, log) -> tuple[Any, dict]:
         stop_distance=s["stop_distance"], dt=s["dt"],
         dt_max=s["dt_max"] if s["dt_max"] is not None else float("inf"),
         max_steps=s["max_steps"], field_times=s["field_times"], output=out_dir,
-        name=f"{case.name}_dynamics", stability=s["stability"], log=log)
+        name=f"{case.name}_dynamics", stability=s["stability"], log=log, resume=resume)
     summary = traj.summary()
     summary.pop("rows")
     summary["survivors"] = traj.rows[-1]["alive"] if traj.rows else 0

@@ -118,7 +118,8 @@ def run_case(case: Case | str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD, *,
         pictures, fields: Overrides of ``[output]``.
         overwrite: Replace an earlier run in ``output``.
         max_cells: Override of ``[geometry] max_cells``.
-        resume: Continue the ``[continuation]`` path from its checkpoint in ``output``.
+        resume: Continue the ``[continuation]`` path or the ``[dynamics]`` run from its
+            checkpoint in ``output``.
 
     Returns:
         The summary (also written to ``OUTPUT/NAME.json``); ``stable`` (no unstable
@@ -175,9 +176,10 @@ def _with_overrides(case: Case | str | os.PathLike, h: float | None, max_cells: 
         case = case.with_h(h)
     if max_cells is not None:
         case = case.with_max_cells(max_cells)
-    if resume and case.continuation is None:
-        raise CaseError([("continuation", None, "resume needs a [continuation] table: only a "
-                          "continuation path has a checkpoint to go on from")], case.source)
+    if resume and case.continuation is None and case.dynamics is None:
+        raise CaseError([("continuation", None, "resume needs a [continuation] or [dynamics] "
+                          "table: only a continuation path or a dynamics run has a checkpoint "
+                          "to go on from")], case.source)
     return case
 
 
@@ -187,10 +189,16 @@ def _prepare_folder(case: Case, comm: MPI.Comm, out_dir: pathlib.Path, log, over
     meshing; with ``resume``, its checkpoint must be there."""
     check_output_folder(comm, out_dir, case.name, overwrite=overwrite or resume)
     if resume:
-        checkpoint = out_dir / f"{case.name}_path_checkpoint.json"
-        if not comm.bcast(checkpoint.is_file() if comm.rank == 0 else None, root=0):
-            raise OutputFolderError(f"nothing to resume: {str(checkpoint)!r} does not exist; "
-                                    f"start the path with 'run {case.source}' first")
+        what = "path" if case.continuation is not None else "dynamics"
+        needed = [out_dir / f"{case.name}_path_checkpoint.json"] if what == "path" else [
+            out_dir / f"{case.name}_dynamics_{f}" for f in ("checkpoint.json", "state.npz")]
+        missing = comm.bcast([str(f) for f in needed if not f.is_file()] if comm.rank == 0
+                             else None, root=0)
+        if missing:
+            raise OutputFolderError(f"nothing to resume: {' and '.join(map(repr, missing))} "
+                                    f"{'does' if len(missing) == 1 else 'do'} not exist (the "
+                                    f"{what} checkpoint); start the {what} run with "
+                                    f"'run {case.source}' first")
     elif overwrite:
         removed = clear_earlier_run(comm, out_dir, case.name)
         if removed:
@@ -208,7 +216,7 @@ def _solve(case: Case, geo: Geometry, plate, out_dir: pathlib.Path, log, resume:
             state, info, continuation = _run_continuation(case, plate, out_dir, log, resume)
         elif case.dynamics is not None:  # [dynamics]: the defects move (issue 21)
             state, dynamics = run_dynamics(case, lambda d: build_plate(case, geo, defects=d),
-                                           build_defects(case), out_dir, log)
+                                           build_defects(case), out_dir, log, resume)
             plate, info = state.plate, {"dynamics": dynamics}
         else:
             state, info = find_stable_state(
