@@ -286,3 +286,34 @@ def test_case_dynamics(mpi_tmp_path):
         cases.load_case(write_case(mpi_tmp_path, bad, "bad.toml"))
 
 
+
+
+@pytest.mark.slow
+def test_far_above_threshold_switches_branch(comm):
+    """Item 4 far above threshold: the same dislocation with D = 5e-6 (D / E b^2 = 0.05, ten
+    times below the case above): the flat state has 18 unstable directions (measured, h = 0.1)
+    and Newton from it plus its softest mode lands on other unstable stationary points (before
+    the ramp fallback the run stayed on the unstable flat state with no event: measured at
+    D = 2e-6, 49 directions, for 2 steps); the run reaches the stable buckled branch by the ramp
+    search (the event says so): stable states at both rows, max|w| > 0.01 (measured 0.042), a
+    lower energy than the flat state's (measured 1.72e-5 against 3.49e-5), the force screened
+    to below half the flat one (measured 2.57e-6 against 1.04e-5)."""
+    geo = disc(comm, radius=1.0, h=0.1)
+    start = [EdgeDislocation((0.3, 0.0), (B, 0.0), name="e")]
+
+    def factory(d):
+        return FvKPlate(geo, Material(1.0, 5e-6), d, edges={"boundary": "clamped"})
+
+    flat = factory(start).solve(None)
+    traj = evolve_defects(factory, start, 1e9, max_steps=1, stability=True, capture_radius=0.1)
+    say(comm, f"\n[far] flat: {flat.stability} unstable, Pi = {flat.energies()['pi']:.5g}; "
+        f"{traj.events[0]['message']}; rows "
+        f"{[(r['stability'], round(r['max_abs_w'], 4), r['pi'], r['Fx_e']) for r in traj.rows]}")
+    assert flat.stability >= 10 and flat.max_abs_deflection() < 1e-12
+    assert [e["kind"] for e in traj.events] == ["branch_switch"] and traj.events[0]["t"] == 0
+    assert f"({flat.stability} direction(s))" in traj.events[0]["message"]
+    assert "ramp" in traj.events[0]["message"]
+    assert [r["stability"] for r in traj.rows] == [0, 0] and traj.reason == "steps"
+    assert all(r["max_abs_w"] > 0.01 for r in traj.rows)
+    assert traj.rows[0]["pi"] < flat.energies()["pi"]
+    assert 0 < traj.rows[0]["Fx_e"] < 0.5 * 1.04e-5  # the flat force (test above: 1.04e-5)

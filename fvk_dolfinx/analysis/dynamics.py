@@ -37,6 +37,7 @@ from dolfinx import fem
 from fvk_dolfinx.analysis.annulus import POINT_DEFECTS, ForceLimitError, distance_to_boundary
 from fvk_dolfinx.analysis.equilibria import buckling_mode, perturbed
 from fvk_dolfinx.analysis.forces import background_state, defect_forces
+from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.analysis.trajectory import Trajectory, checkpoint_data, read_checkpoint
 from fvk_dolfinx.defects import EdgeDislocation
 from fvk_dolfinx.io import write_fields, write_json
@@ -285,8 +286,34 @@ class _Run:
 
     def down_the_mode(self, state, plate, forces):
         """An unstable equilibrium left down its softest mode (both signs, BRANCH_ROUNDS
-        rounds while the count falls); the "branch_switch" event with the counts."""
-        first, best = state.stability, state
+        rounds while the count falls), else (far above threshold, where Newton from a
+        perturbed flat state lands on other unstable stationary points) by the ramp search
+        (:func:`~fvk_dolfinx.analysis.search.find_stable_state`); the "branch_switch" event
+        with the counts."""
+        first, best = state.stability, self.mode_rounds(state, plate)
+        how = "down its softest mode"
+        if best.stability > 0:
+            try:
+                ramp, _ = find_stable_state(plate, initial="ramp", log=self.say)
+            except (NewtonError, RuntimeError) as e:
+                self.say(f"branch switch: the ramp search failed ({str(e)[:100]})")
+            else:
+                if ramp.stability < best.stability:
+                    best, how = ramp, "by a ramp of the defects' strength (the softest mode " \
+                        "alone does not reach a stable state this far above threshold)"
+        if best is state:
+            return state, forces
+        self.record("branch_switch", [], math.nan, "stability",
+                    f"unstable equilibrium ({first} direction(s)) left {how}: "
+                    f"{best.stability} unstable direction(s), max|w| = "
+                    f"{best.max_abs_deflection():.4g}")
+        found = defect_forces(best, background=self.background)
+        return best, {self.defects[f["index"]].name: np.array(f["force"]) for f in found}
+
+    def mode_rounds(self, state, plate):
+        """Newton from the state plus +-branch_amplitude x its softest mode, BRANCH_ROUNDS
+        rounds while the count of unstable directions falls; the best state found."""
+        best = state
         for _ in range(BRANCH_ROUNDS):
             _, mode = buckling_mode(plate, best)
             found = []
@@ -302,14 +329,7 @@ class _Run:
             best = min(better, key=lambda s: (s.stability, s.energies()["pi"]))
             if best.stability == 0:
                 break
-        if best is state:
-            return state, forces
-        self.record("branch_switch", [], math.nan, "stability",
-                    f"unstable equilibrium ({first} direction(s)) left down its softest mode: "
-                    f"{best.stability} unstable direction(s), max|w| = "
-                    f"{best.max_abs_deflection():.4g}")
-        found = defect_forces(best, background=self.background)
-        return best, {self.defects[f["index"]].name: np.array(f["force"]) for f in found}
+        return best
 
     def velocities(self, forces: dict) -> dict[str, np.ndarray]:
         by_name = {self.defects[i].name: self.defects[i] for i in self.points()}
