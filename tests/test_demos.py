@@ -2,6 +2,7 @@
 summaries are checked against the paper's claims."""
 
 import json
+import math
 import os
 import pathlib
 import runpy
@@ -180,3 +181,25 @@ def test_demo_dipole_unbinding(mpi_tmp_path):
         assert p["max_force_diff"] < 0.04
         assert abs(p["pi_change"] - p["theory_change"]) < 0.03 * abs(p["theory_change"])
     assert (out / "dipole_unbinding.png").exists()
+
+
+@pytest.mark.slow
+def test_demo_dipole_annihilation(mpi_tmp_path):
+    """A glide dipole (b = 0.01, r0 = 0.3) annihilates in the unit disc (default h = 0.15
+    graded to 0.02, tol 2e-3, dt_max 50; ~20 s CPU serial): the run ends "empty" with one
+    annihilation; the time at every separation within 2 % of the closed form with the disc's
+    images (measured 0.6 %; the Dirac forces on this mesh are within 1-3 % of the exact ones,
+    test_forces), the annihilation time and the measured t* within 1 % of it (measured
+    +0.28 %, 778.0 vs 776.0); the infinite-sheet t* = pi r0^2 / (4 M E b^2) below both (the
+    images slow the pair)."""
+    out = mpi_tmp_path / "dipole"
+    s = run_demo("demo_dipole_annihilation", out)
+    assert s["reason"] == "empty" and [e["kind"] for e in s["events"]] == ["annihilation"]
+    assert s["event_distance"] < s["capture_radius"] and len(s["times"]) >= 6
+    assert s["max_time_error"] < 0.02
+    assert abs(s["t_event"] - s["t_event_closed"]) < 0.01 * s["t_event_closed"]
+    assert abs(s["t_star"] - s["t_star_closed"]) < 0.01 * s["t_star_closed"]
+    assert s["t_star_infinite"] == pytest.approx(math.pi * 0.3**2 / (4 * 0.01**2), rel=1e-12)
+    assert s["t_star_infinite"] < 0.95 * s["t_star_closed"]
+    for png in ("dipole_paths.png", "dipole_separation.png"):
+        assert (out / png).stat().st_size > 10_000
