@@ -284,6 +284,20 @@ class _Run:
         names = {f["index"]: defects[f["index"]].name for f in found}
         return state, plate, {names[f["index"]]: np.array(f["force"]) for f in found}
 
+    def evaluate_here(self):
+        """:meth:`evaluate` at the current sites from the last equilibrium; where Newton fails
+        from it (an annihilation or exit changed the state too much for a warm start), once
+        more from the new plate's own start (flat; with ``stability`` the branch is then found
+        again by :meth:`down_the_mode`)."""
+        try:
+            return self.evaluate(self.defects, self.start_vec)
+        except NewtonError as e:
+            if self.start_vec is None:
+                raise
+            self.say(f"t = {self.t:.6g}: Newton failed from the last state ({str(e)[:80]}); "
+                     "solving from the flat state")
+            return self.evaluate(self.defects, None)
+
     def down_the_mode(self, state, plate, forces):
         """An unstable equilibrium left down its softest mode (both signs, BRANCH_ROUNDS
         rounds while the count falls), else (far above threshold, where Newton from a
@@ -345,7 +359,7 @@ class _Run:
             if self.events_at_sites():
                 break
             try:
-                state, plate, forces = self.evaluate(self.defects, self.start_vec)
+                state, plate, forces = self.evaluate_here()
             except ForceLimitError as e:
                 if self.limit_event(e):
                     continue
