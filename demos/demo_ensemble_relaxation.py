@@ -24,21 +24,22 @@
 # ## The problem
 #
 # A free disc of radius 1 (pinned at three points near its edge, so that it cannot move as a
-# rigid body), thin enough (``D / (E b^2) = 0.2``) that each dislocation buckles the sheet
+# rigid body), thin enough (``D / (E b^2) = 0.5``) that each dislocation buckles the sheet
 # around it. ``N_DISLOCATIONS`` dislocations (8 by default: a run of a few minutes on 2 cores;
 # raise it, and ``MAX_STEPS``, for a larger ensemble) with Burgers vectors along +-x and +-y.
 # They glide and climb with equal mobility (a sheet hot enough for climb: with glide only,
 # opposite dislocations on different glide lines bind into dipoles instead of annihilating).
+# All Burgers vectors are along +-x: two such dislocations either attract (opposite) or repel
+# (alike) along the line joining them, so with isotropic mobility no two that cannot
+# annihilate collide (with the hexagonal lattice's three directions, pairs at 120 degrees
+# attract and would stop the run with a "collision").
 # Opposite pairs attract (``~E b^2 / (pi r)``), like ones repel, the free edge pulls each
 # towards it by its image: the ensemble thins out by annihilations and exits.
 
 # %%
-import math
 import time
 
 from mpi4py import MPI
-
-import numpy as np
 
 from fvk_dolfinx import cases
 from fvk_dolfinx.analysis.dynamics import Mobility, evolve_defects
@@ -54,13 +55,13 @@ from fvk_dolfinx.utils import rank0_print
 # ## Parameters
 
 # %%
-E, D = 1.0, 2e-5  # 2D Young's modulus [f/l], bending modulus [f l]: the dislocations buckle it
+E, D = 1.0, 5e-5  # 2D Young's modulus [f/l], bending modulus [f l]: the dislocations buckle it
 b = 0.01  # |beta| of every dislocation [l]
 N_DISLOCATIONS = 8  # the ensemble's size (even: neutral); the run time grows with it
 SEED = 3  # the ensemble's seed
 region = 0.75  # the dislocations start inside this radius [l]
 min_distance = 0.2  # ... at least this far apart [l]
-directions = (0.0, math.pi / 2)  # the Burgers directions (random signs)
+directions = (0.0,)  # the Burgers directions (random signs): +-x only, see below
 mobility = Mobility(glide=1.0, climb=1.0)  # [l / (f t)]
 capture = 0.12  # opposite dislocations closer than this annihilate [l]
 exit_distance = 0.1  # closer than this to the free edge a dislocation leaves the sheet [l]
@@ -125,10 +126,20 @@ for e in table:
     say(f"  t = {e['t']:9.2f}  {e['kind']:<14} {', '.join(e['defects'])}  ({e['cause']})")
 
 # %% [markdown]
-# What it shows (h = 0.06, 8 dislocations, seed 3, serial): see the events table printed
-# above and in the summary; the count of survivors falls in steps of two (annihilations) and
-# one (exits), the sheet stays on the buckled branch (max|w| in the trajectory) and every
-# accepted state is stable (the ``stability`` column 0 after the branch switch at t = 0).
+# What it shows (h = 0.06, 8 dislocations, seed 3, serial: 90 s CPU, 230 s wall at load 7.5):
+# the flat state has 34 unstable directions; Newton from it plus its softest mode does not
+# reach a stable state, the ramp in the defects' strength does (the "branch_switch" event at
+# t = 0, max|w| = 0.25, D / E b^2 = 0.5 against ~1 at the threshold of one dislocation). Then
+# the ensemble thins out: a pair annihilates at t = 207, one dislocation leaves at the free
+# edge at t = 992, pairs annihilate at t = 1571 and t = 5280, and one dislocation is left at
+# t_end = 6000 (16 steps). Every accepted state is stable (the ``stability`` column is 0
+# throughout); max|w| falls from 0.25 to 0.10 as the sources go. After the last annihilation
+# Newton from the old buckled state fails at the new sites: the run solves from the flat state
+# and finds the branch again (the second "branch_switch"). The events fire where the forces
+# can no longer be measured (cause "force": on this mesh the annuli need ~0.24 around each
+# defect and 0.27 from the edge), before the capture radius: a finer mesh lets pairs come
+# closer. The energy Pi is not monotone along the run: with Dirac defects it carries a
+# self-energy that depends on where each sits in the mesh.
 #
 # ## Output
 # The paths (`ensemble_paths.png`, written by the run), the survivors against time
