@@ -129,7 +129,7 @@ for e in table:
 # What it shows (h = 0.06, 8 dislocations, seed 3, serial: 90 s CPU, 230 s wall at load 7.5):
 # the flat state has 34 unstable directions; Newton from it plus its softest mode does not
 # reach a stable state, the ramp in the defects' strength does (the "branch_switch" event at
-# t = 0, max|w| = 0.25, D / E b^2 = 0.5 against ~1 at the threshold of one dislocation). Then
+# t = 0, max|w| = 0.25, D / E b^2 = 0.5). Then
 # the ensemble thins out: a pair annihilates at t = 207, one dislocation leaves at the free
 # edge at t = 992, pairs annihilate at t = 1571 and t = 5280, and one dislocation is left at
 # t_end = 6000 (16 steps). Every accepted state is stable (the ``stability`` column is 0

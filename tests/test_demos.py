@@ -203,3 +203,25 @@ def test_demo_dipole_annihilation(mpi_tmp_path):
     assert s["t_star_infinite"] < 0.95 * s["t_star_closed"]
     for png in ("dipole_paths.png", "dipole_separation.png"):
         assert (out / png).stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_demo_ensemble_relaxation(mpi_tmp_path):
+    """8 random dislocations (seed 3) in a free disc thin enough to buckle, the first 5 steps
+    (~50 s CPU serial, most of it the ramp onto the buckled branch): the flat state is left
+    for a stable buckled one at t = 0 (the "branch_switch" event), then a pair annihilates and
+    one dislocation leaves at the free edge (the demo's full run: 3 annihilations, 1 exit, one
+    survivor at t = 6000); the survivors fall by 2 and by 1 at those events; every accepted
+    state stable; the ensemble the same on every run (seeded)."""
+    out = mpi_tmp_path / "ensemble"
+    s = run_demo("demo_ensemble_relaxation", out, "--max-steps", "5")
+    kinds = [e["kind"] for e in s["events"]]
+    assert kinds[:3] == ["branch_switch", "annihilation", "exit"] and s["reason"] == "steps"
+    assert s["count"] == 8 and s["events"][0]["t"] == 0
+    alive = [n for _, n in s["survivors"]]
+    assert alive[0] == 8 and alive[-1] == 8 - 2 * kinds.count("annihilation") - kinds.count(
+        "exit") and alive[-1] <= 5
+    assert set(s["stability"]) == {0} and min(s["max_abs_w"]) > 0.05
+    assert [d["site"] for d in s["initial"]][0] == pytest.approx([0.452, 0.123], abs=1e-3)
+    for png in ("ensemble_paths.png", "ensemble_survivors.png"):
+        assert (out / png).stat().st_size > 10_000
