@@ -89,8 +89,8 @@ def test_resume_a_dynamics_run(mpi_tmp_path, capsys):
     the same steps, times, positions and forces, the same annihilation event. Tolerance 1e-8
     relative: the resumed run recomputes its first equilibrium by Newton from the stored one
     (stored exactly, by dof coordinates), which may take one more Newton iteration than the
-    uninterrupted run (changing the state by less than the solver's tolerance); measured 0 on
-    1 and 2 ranks (printed): the stored state already passes the convergence test.
+    uninterrupted run (changing the state by less than the solver's tolerance); measured 0
+    serial, 7e-13 on 2 ranks (printed): the stored state already passes the convergence test.
     Then the refusals: resume into an empty folder names the missing checkpoint and state file
     (exit 5), resume of a case with neither [dynamics] nor [continuation] is a bad command
     (exit 2)."""
