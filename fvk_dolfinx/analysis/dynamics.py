@@ -204,7 +204,9 @@ def evolve_defects(factory: Callable, defects: Sequence, t_end: float, *,
         stability: count the unstable directions of every accepted equilibrium (a column
             ``stability``); an unstable one is left down its softest mode (Newton from it
             plus ``branch_amplitude`` x the mode, both signs, up to BRANCH_ROUNDS times while
-            the count falls), recorded as a "branch_switch" event.
+            the count falls; far above threshold, where that fails, by the ramp search of
+            ``find_stable_state``), recorded as a "branch_switch" event. Where Newton fails
+            from the last state after an event, the sites are solved once more from flat.
         branch_amplitude: the size (max |w|) of that perturbation.
         log: a callable for progress lines.
 
