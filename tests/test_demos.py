@@ -2,6 +2,7 @@
 summaries are checked against the paper's claims."""
 
 import json
+import math
 import os
 import pathlib
 import runpy
@@ -211,3 +212,47 @@ def test_demo_grain_boundary(mpi_tmp_path):
     assert 0.25 < s["critical_spacing"] < 0.5
     assert (out / "grain_boundary_w.png").exists()
     assert (out / "grain_boundary_threshold.png").exists()
+
+
+@pytest.mark.slow
+def test_demo_dipole_annihilation(mpi_tmp_path):
+    """A glide dipole (b = 0.01, r0 = 0.3) annihilates in the unit disc (default h = 0.15
+    graded to 0.02, tol 2e-3, dt_max 50; ~20 s CPU serial): the run ends "empty" with one
+    annihilation; the time at every separation within 2 % of the closed form with the disc's
+    images (measured 0.6 %; the Dirac forces on this mesh are within 1-3 % of the exact ones,
+    test_forces), the annihilation time and the measured t* within 1 % of it (measured
+    +0.28 %, 778.0 vs 776.0); the infinite-sheet t* = pi r0^2 / (4 M E b^2) below both (the
+    images slow the pair)."""
+    out = mpi_tmp_path / "dipole"
+    s = run_demo("demo_dipole_annihilation", out)
+    assert s["reason"] == "empty" and [e["kind"] for e in s["events"]] == ["annihilation"]
+    assert s["event_distance"] < s["capture_radius"] and len(s["times"]) >= 6
+    assert s["max_time_error"] < 0.02
+    assert abs(s["t_event"] - s["t_event_closed"]) < 0.01 * s["t_event_closed"]
+    assert abs(s["t_star"] - s["t_star_closed"]) < 0.01 * s["t_star_closed"]
+    assert s["t_star_infinite"] == pytest.approx(math.pi * 0.3**2 / (4 * 0.01**2), rel=1e-12)
+    assert s["t_star_infinite"] < 0.95 * s["t_star_closed"]
+    for png in ("dipole_paths.png", "dipole_separation.png"):
+        assert (out / png).stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_demo_ensemble_relaxation(mpi_tmp_path):
+    """8 random dislocations (seed 3) in a free disc thin enough to buckle, the first 5 steps
+    (~50 s CPU serial, most of it the ramp onto the buckled branch): the flat state is left
+    for a stable buckled one at t = 0 (the "branch_switch" event), then a pair annihilates and
+    one dislocation leaves at the free edge (the demo's full run: 3 annihilations, 1 exit, one
+    survivor at t = 6000); the survivors fall by 2 and by 1 at those events; every accepted
+    state stable; the ensemble the same on every run (seeded)."""
+    out = mpi_tmp_path / "ensemble"
+    s = run_demo("demo_ensemble_relaxation", out, "--max-steps", "5")
+    kinds = [e["kind"] for e in s["events"]]
+    assert kinds[:3] == ["branch_switch", "annihilation", "exit"] and s["reason"] == "steps"
+    assert s["count"] == 8 and s["events"][0]["t"] == 0
+    alive = [n for _, n in s["survivors"]]
+    assert alive[0] == 8 and alive[-1] == 8 - 2 * kinds.count("annihilation") - kinds.count(
+        "exit") and alive[-1] <= 5
+    assert set(s["stability"]) == {0} and min(s["max_abs_w"]) > 0.05
+    assert [d["site"] for d in s["initial"]][0] == pytest.approx([0.452, 0.123], abs=1e-3)
+    for png in ("ensemble_paths.png", "ensemble_survivors.png"):
+        assert (out / png).stat().st_size > 10_000

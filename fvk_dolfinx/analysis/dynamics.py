@@ -37,6 +37,7 @@ from dolfinx import fem
 from fvk_dolfinx.analysis.annulus import POINT_DEFECTS, ForceLimitError, distance_to_boundary
 from fvk_dolfinx.analysis.equilibria import buckling_mode, perturbed
 from fvk_dolfinx.analysis.forces import background_state, defect_forces
+from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.analysis.trajectory import Trajectory, checkpoint_data, read_checkpoint
 from fvk_dolfinx.defects import EdgeDislocation
 from fvk_dolfinx.io import write_fields, write_json
@@ -203,7 +204,9 @@ def evolve_defects(factory: Callable, defects: Sequence, t_end: float, *,
         stability: count the unstable directions of every accepted equilibrium (a column
             ``stability``); an unstable one is left down its softest mode (Newton from it
             plus ``branch_amplitude`` x the mode, both signs, up to BRANCH_ROUNDS times while
-            the count falls), recorded as a "branch_switch" event.
+            the count falls; far above threshold, where that fails, by the ramp search of
+            ``find_stable_state``), recorded as a "branch_switch" event. Where Newton fails
+            from the last state after an event, the sites are solved once more from flat.
         branch_amplitude: the size (max |w|) of that perturbation.
         log: a callable for progress lines.
 
@@ -283,10 +286,50 @@ class _Run:
         names = {f["index"]: defects[f["index"]].name for f in found}
         return state, plate, {names[f["index"]]: np.array(f["force"]) for f in found}
 
+    def evaluate_here(self):
+        """:meth:`evaluate` at the current sites from the last equilibrium; where Newton fails
+        from it (an annihilation or exit changed the state too much for a warm start), once
+        more from the new plate's own start (flat; with ``stability`` the branch is then found
+        again by :meth:`down_the_mode`)."""
+        try:
+            return self.evaluate(self.defects, self.start_vec)
+        except NewtonError as e:
+            if self.start_vec is None:
+                raise
+            self.say(f"t = {self.t:.6g}: Newton failed from the last state ({str(e)[:80]}); "
+                     "solving from the flat state")
+            return self.evaluate(self.defects, None)
+
     def down_the_mode(self, state, plate, forces):
         """An unstable equilibrium left down its softest mode (both signs, BRANCH_ROUNDS
-        rounds while the count falls); the "branch_switch" event with the counts."""
-        first, best = state.stability, state
+        rounds while the count falls), else (far above threshold, where Newton from a
+        perturbed flat state lands on other unstable stationary points) by the ramp search
+        (:func:`~fvk_dolfinx.analysis.search.find_stable_state`); the "branch_switch" event
+        with the counts."""
+        first, best = state.stability, self.mode_rounds(state, plate)
+        how = "down its softest mode"
+        if best.stability > 0:
+            try:
+                ramp, _ = find_stable_state(plate, initial="ramp", log=self.say)
+            except (NewtonError, RuntimeError) as e:
+                self.say(f"branch switch: the ramp search failed ({str(e)[:100]})")
+            else:
+                if ramp.stability < best.stability:
+                    best, how = ramp, "by a ramp of the defects' strength (the softest mode " \
+                        "alone does not reach a stable state this far above threshold)"
+        if best is state:
+            return state, forces
+        self.record("branch_switch", [], math.nan, "stability",
+                    f"unstable equilibrium ({first} direction(s)) left {how}: "
+                    f"{best.stability} unstable direction(s), max|w| = "
+                    f"{best.max_abs_deflection():.4g}")
+        found = defect_forces(best, background=self.background)
+        return best, {self.defects[f["index"]].name: np.array(f["force"]) for f in found}
+
+    def mode_rounds(self, state, plate):
+        """Newton from the state plus +-branch_amplitude x its softest mode, BRANCH_ROUNDS
+        rounds while the count of unstable directions falls; the best state found."""
+        best = state
         for _ in range(BRANCH_ROUNDS):
             _, mode = buckling_mode(plate, best)
             found = []
@@ -302,14 +345,7 @@ class _Run:
             best = min(better, key=lambda s: (s.stability, s.energies()["pi"]))
             if best.stability == 0:
                 break
-        if best is state:
-            return state, forces
-        self.record("branch_switch", [], math.nan, "stability",
-                    f"unstable equilibrium ({first} direction(s)) left down its softest mode: "
-                    f"{best.stability} unstable direction(s), max|w| = "
-                    f"{best.max_abs_deflection():.4g}")
-        found = defect_forces(best, background=self.background)
-        return best, {self.defects[f["index"]].name: np.array(f["force"]) for f in found}
+        return best
 
     def velocities(self, forces: dict) -> dict[str, np.ndarray]:
         by_name = {self.defects[i].name: self.defects[i] for i in self.points()}
@@ -325,7 +361,7 @@ class _Run:
             if self.events_at_sites():
                 break
             try:
-                state, plate, forces = self.evaluate(self.defects, self.start_vec)
+                state, plate, forces = self.evaluate_here()
             except ForceLimitError as e:
                 if self.limit_event(e):
                     continue
