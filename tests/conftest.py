@@ -44,8 +44,9 @@ JIT_STALE_S = 900
 JIT_COMPILE_ARGS = ["-O1", "-g0"]
 
 
-def _prepare_jit_cache() -> list[str]:
-    """Raise the JIT wait, compile at -O1; set killed compilations aside (their names)."""
+def _prepare_jit_cache(cache_dir: str | None) -> list[str]:
+    """Raise the JIT wait, compile at -O1, use `cache_dir` if given (pytest's --jit-cache);
+    set killed compilations aside (their names)."""
     try:
         from dolfinx import jit
     except ImportError:  # the tests that need dolfinx say so themselves
@@ -54,6 +55,8 @@ def _prepare_jit_cache() -> list[str]:
     defaults["timeout"] = (max(defaults["timeout"][0], JIT_WAIT_S), defaults["timeout"][1])
     defaults["cffi_extra_compile_args"] = (JIT_COMPILE_ARGS,
                                            defaults["cffi_extra_compile_args"][1])
+    if cache_dir:
+        defaults["cache_dir"] = (pathlib.Path(cache_dir).absolute(), defaults["cache_dir"][1])
     if os.environ.get("PYTEST_XDIST_WORKER") or MPI.COMM_WORLD.rank != 0:
         return []  # the controller, or rank 0, does it once
     stale = []
@@ -68,7 +71,26 @@ def _prepare_jit_cache() -> list[str]:
     return stale
 
 
-_STALE_JIT = _prepare_jit_cache()
+def _jit_cache_dir() -> pathlib.Path | None:
+    try:
+        from dolfinx import jit
+    except ImportError:
+        return None
+    return pathlib.Path(jit.get_options()["cache_dir"])
+
+
+def _form_modules() -> int:
+    """How many form modules the JIT cache holds (compiled by any process)."""
+    cache = _jit_cache_dir()
+    return sum(1 for _ in cache.glob("*.c.cached")) if cache and cache.is_dir() else 0
+
+
+_STALE_JIT: list[str] = []
+
+
+def pytest_configure(config):
+    # before any test module is imported: every form compiles into the cache chosen here
+    _STALE_JIT.extend(_prepare_jit_cache(config.getoption("jit_cache")))
 
 
 def pytest_sessionstart(session):
@@ -186,7 +208,12 @@ def pytest_addoption(parser):
     parser.addoption("--cpu-durations", type=int, default=None, metavar="N",
                      help="list the N tests that used most CPU time (setup, call and "
                           "teardown; the test's process and the children it waited for): "
-                          "unlike --durations, hardly changed by other jobs on the machine")
+                          "unlike --durations, hardly changed by other jobs on the machine; "
+                          "0 lists all. Beside each, the form modules the JIT cache gained "
+                          "meanwhile (exact with -n 0; with workers, by any of them)")
+    parser.addoption("--jit-cache", default=None, metavar="DIR",
+                     help="compile forms into DIR instead of DOLFINx's cache (an empty DIR: "
+                          "a fresh machine's cold cache; benchmarks/test_suite_time.py)")
 
 
 def _cpu_seconds() -> float:
@@ -198,6 +225,8 @@ def _cpu_seconds() -> float:
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     item.cpu_start = _cpu_seconds()
+    item.forms_start = _form_modules() if item.config.getoption("cpu_durations") is not None \
+        else 0
     return (yield)
 
 
@@ -207,22 +236,35 @@ def pytest_runtest_teardown(item, nextitem):
         return (yield)
     finally:  # the teardown report (made next) carries the test's CPU time, also from a worker
         item.user_properties.append(("cpu_s", _cpu_seconds() - item.cpu_start))
+        if item.config.getoption("cpu_durations") is not None:
+            item.user_properties.append(("forms", _form_modules() - item.forms_start))
 
 
 def pytest_terminal_summary(terminalreporter, config):
     count = config.getoption("cpu_durations")
     if count is None:
         return
-    seconds = {r.nodeid: dict(r.user_properties)["cpu_s"]
-               for reports in terminalreporter.stats.values() for r in reports
-               if getattr(r, "when", None) == "teardown" and
-               "cpu_s" in dict(getattr(r, "user_properties", ()))}
-    ranked = sorted(seconds.items(), key=lambda kv: -kv[1])
-    total = sum(seconds.values())
+    props = {r.nodeid: dict(r.user_properties)
+             for reports in terminalreporter.stats.values() for r in reports
+             if getattr(r, "when", None) == "teardown" and
+             "cpu_s" in dict(getattr(r, "user_properties", ()))}
+    ranked = sorted(props.items(), key=lambda kv: -kv[1]["cpu_s"])
+    total = sum(p["cpu_s"] for p in props.values())
+    forms = sum(p.get("forms", 0) for p in props.values())
     terminalreporter.write_sep("=", f"CPU time of the {count or 'all'} costliest tests "
-                                    f"(all {len(seconds)}: {total:.1f} s)")
-    for nodeid, cpu in ranked[:count or None]:
-        terminalreporter.write_line(f"{cpu:8.2f}s  {nodeid}")
+                                    f"(all {len(props)}: {total:.1f} s, {forms} form modules "
+                                    "compiled)")
+    for nodeid, p in ranked[:count or None]:
+        terminalreporter.write_line(f"{p['cpu_s']:8.2f}s {p.get('forms', 0):4d} forms  {nodeid}")
+    files: dict[str, list[float]] = {}
+    for nodeid, p in props.items():
+        entry = files.setdefault(nodeid.split("::")[0], [0.0, 0, 0])
+        entry[0] += p["cpu_s"]
+        entry[1] += p.get("forms", 0)
+        entry[2] += 1
+    terminalreporter.write_sep("=", "CPU time by file")
+    for name, (cpu, nforms, ntests) in sorted(files.items(), key=lambda kv: -kv[1][0]):
+        terminalreporter.write_line(f"{cpu:8.2f}s {nforms:4d} forms {ntests:4d} tests  {name}")
 
 
 @pytest.fixture
