@@ -104,6 +104,11 @@ def pytest_sessionstart(session):
 def pytest_collection_modifyitems(config, items):
     """Tests marked `serial` run on one rank only; under mpirun they are skipped, visibly.
 
+    Tests marked `no_mpi` build no mesh (nothing of theirs is distributed over the ranks: pure
+    Python, input validation, closed forms, programs run in a child process): the 2-rank pass
+    deselects them, since it would only repeat them on each rank. The serial pass checks the
+    mark (pytest_runtest_call): such a test that builds a dolfinx mesh fails.
+
     Mesh-convergence studies (`convergence`) also run in the serial pass only: the 2-rank pass
     checks parallel results against serial ones, not rates again; they belong to the slow tier.
 
@@ -126,6 +131,56 @@ def pytest_collection_modifyitems(config, items):
                 item.add_marker(skip)
             elif "convergence" in item.keywords:
                 item.add_marker(skip_rate)
+        # no_mpi: nothing distributed to repeat on 2 ranks; deselected (pytest's "deselected")
+        keep = [item for item in items if "no_mpi" not in item.keywords]
+        if len(keep) < len(items):
+            config.hook.pytest_deselected(items=[i for i in items if "no_mpi" in i.keywords])
+            items[:] = keep
+
+
+_MESHES = [0]  # dolfinx meshes made in this process (every builder makes a dolfinx.mesh.Mesh)
+
+
+def _count_meshes():
+    """Make dolfinx.mesh.Mesh count its objects in _MESHES (once per process)."""
+    try:
+        from dolfinx.mesh import Mesh
+    except ImportError:
+        return
+    init = Mesh.__init__
+    if getattr(init, "fvk_counting", False):
+        return
+
+    def counting_init(self, *args, **kwargs):
+        _MESHES[0] += 1
+        init(self, *args, **kwargs)
+
+    counting_init.fvk_counting = True
+    Mesh.__init__ = counting_init
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_setup(item):
+    _count_meshes()
+    item.meshes_start = _MESHES[0]  # the test's own fixtures' meshes count too
+    return (yield)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item):
+    """Count the dolfinx meshes the test and its fixtures build (in this process); a `no_mpi`
+    test that builds one or uses a module-scoped fixture (which may hold one) fails: its mark
+    is wrong, and the 2-rank pass would miss its parallel content."""
+    try:
+        result = yield
+    finally:
+        built = _MESHES[0] - getattr(item, "meshes_start", _MESHES[0])
+        item.user_properties.append(("meshes", built))
+    if item.get_closest_marker("no_mpi") is not None and (built or _uses_module_fixture(item)):
+        what = f"built {built} dolfinx mesh(es)" if built else "uses a module-scoped fixture"
+        pytest.fail(f"marked no_mpi but {what}: remove the mark (the 2-rank pass must run it)",
+                    pytrace=False)
+    return result
 
 
 def _uses_module_fixture(item) -> bool:
@@ -251,11 +306,12 @@ def pytest_terminal_summary(terminalreporter, config):
     ranked = sorted(props.items(), key=lambda kv: -kv[1]["cpu_s"])
     total = sum(p["cpu_s"] for p in props.values())
     forms = sum(p.get("forms", 0) for p in props.values())
-    terminalreporter.write_sep("=", f"CPU time of the {count or 'all'} costliest tests "
-                                    f"(all {len(props)}: {total:.1f} s, {forms} form modules "
-                                    "compiled)")
+    what = f"the {count} costliest tests" if count else "every test"
+    terminalreporter.write_sep("=", f"CPU time of {what} (all {len(props)}: {total:.1f} s, "
+                                    f"{forms} form modules compiled)")
     for nodeid, p in ranked[:count or None]:
-        terminalreporter.write_line(f"{p['cpu_s']:8.2f}s {p.get('forms', 0):4d} forms  {nodeid}")
+        terminalreporter.write_line(f"{p['cpu_s']:8.2f}s {p.get('forms', 0):4d} forms "
+                                    f"{p.get('meshes', 0):3d} meshes  {nodeid}")
     files: dict[str, list[float]] = {}
     for nodeid, p in props.items():
         entry = files.setdefault(nodeid.split("::")[0], [0.0, 0, 0])
