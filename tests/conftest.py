@@ -169,17 +169,21 @@ def pytest_runtest_setup(item):
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_call(item):
     """Count the dolfinx meshes the test and its fixtures build (in this process); a `no_mpi`
-    test that builds one or uses a module-scoped fixture (which may hold one) fails: its mark
-    is wrong, and the 2-rank pass would miss its parallel content."""
+    test that builds one, uses a module-scoped fixture (which may hold one) or the fixture
+    `comm` fails: its mark is wrong, and the 2-rank pass would miss its parallel content."""
     try:
         result = yield
     finally:
         built = _MESHES[0] - getattr(item, "meshes_start", _MESHES[0])
         item.user_properties.append(("meshes", built))
-    if item.get_closest_marker("no_mpi") is not None and (built or _uses_module_fixture(item)):
-        what = f"built {built} dolfinx mesh(es)" if built else "uses a module-scoped fixture"
-        pytest.fail(f"marked no_mpi but {what}: remove the mark (the 2-rank pass must run it)",
-                    pytrace=False)
+    if item.get_closest_marker("no_mpi") is not None:
+        what = (f"built {built} dolfinx mesh(es)" if built else
+                "uses a module-scoped fixture" if _uses_module_fixture(item) else
+                "asks for the communicator (fixture comm)" if "comm" in item.fixturenames else
+                None)
+        if what:
+            pytest.fail(f"marked no_mpi but {what}: remove the mark (the 2-rank pass must run "
+                        "it)", pytrace=False)
     return result
 
 

@@ -53,6 +53,7 @@ def line_of(text: str, needle: str) -> int:
     return next(i for i, line in enumerate(text.splitlines(), 1) if needle in line)
 
 
+@pytest.mark.no_mpi
 def test_good_case_parses(mpi_tmp_path):
     case = cases.load_case(write_case(mpi_tmp_path, GOOD))
     assert case.name == "probe" and case.material["nu"] == 0.3
@@ -61,6 +62,7 @@ def test_good_case_parses(mpi_tmp_path):
     assert case.solver["initial"] == "deflation" and case.continuation is None
 
 
+@pytest.mark.no_mpi
 def test_shipped_cases_validate():
     files = sorted(CASES.glob("*.toml"))
     assert len(files) == 28  # edge1-4, edge1_adaptive, disclgrowth1 a-f, disclgrowth2 a-p,
@@ -124,6 +126,7 @@ MALFORMED = {
 }
 
 
+@pytest.mark.no_mpi
 @pytest.mark.parametrize("kind", sorted(MALFORMED))
 def test_malformed_case_fails_before_meshing(kind, mpi_tmp_path, monkeypatch):
     old, new, key, words, needle = MALFORMED[kind]
@@ -149,6 +152,7 @@ def test_malformed_case_fails_before_meshing(kind, mpi_tmp_path, monkeypatch):
     assert main(["run", str(path), "--quiet", "--output", str(mpi_tmp_path / "out")]) == 2
 
 
+@pytest.mark.no_mpi
 def test_several_faults_reported_at_once(mpi_tmp_path):
     text = GOOD.replace("E = 40.0", "E = -1").replace('curve = "line_y1"', 'curve = "nope"')
     with pytest.raises(cases.CaseError) as info:
@@ -158,6 +162,7 @@ def test_several_faults_reported_at_once(mpi_tmp_path):
     assert str(info.value).startswith("2 problems in case file")
 
 
+@pytest.mark.no_mpi
 def test_toml_syntax_error_has_its_line(mpi_tmp_path):
     text = GOOD.replace("E = 40.0", "E = 40.0 oops")
     with pytest.raises(cases.CaseError) as info:
@@ -166,6 +171,7 @@ def test_toml_syntax_error_has_its_line(mpi_tmp_path):
     assert "not valid TOML" in str(info.value)
 
 
+@pytest.mark.no_mpi
 def test_disclination_angle_and_loop_checks():
     base = {"geometry": {"builder": "paper_plate", "case": "lines_x1_y1"},
             "material": {"E": 40, "D": 0.01},
@@ -222,6 +228,7 @@ ON_BOUNDARY = {
 }
 
 
+@pytest.mark.no_mpi
 @pytest.mark.parametrize("kind", sorted(ON_BOUNDARY))
 def test_point_source_on_the_boundary_is_refused(kind, no_meshing):
     geometry, defect = ON_BOUNDARY[kind]
@@ -243,6 +250,7 @@ def test_point_source_on_the_boundary_is_refused(kind, no_meshing):
         assert cases.parse_case(inside).pins == ["bottom_left", "bottom_right", "top_left"]
 
 
+@pytest.mark.no_mpi
 def test_points_outside_a_polygon_are_refused(no_meshing):
     tri = {"builder": "polygon", "vertices": [[0, 0], [2, 0], [1, 1.5]], "h": 0.3,
            "points": {"p": [1.9, 1.0], "q": [1.0, 0.5]}}
@@ -262,6 +270,7 @@ def test_points_outside_a_polygon_are_refused(no_meshing):
     assert cases.parse_case(data).defects[0]["site"] == "q"
 
 
+@pytest.mark.no_mpi
 def test_absurd_mesh_size_is_refused_before_meshing(no_meshing):
     data = dict(BASE, geometry=dict(BASE["geometry"], h=1e-6))
     with pytest.raises(cases.CaseError) as info:
@@ -289,6 +298,7 @@ def test_cell_estimate_against_gmsh(comm):
     assert case.cells_estimate == pytest.approx(n, rel=0.15), (case.cells_estimate, n)
 
 
+@pytest.mark.no_mpi
 def test_h_on_a_mesh_file_is_refused(mpi_tmp_path):
     geo = ROOT / "meshes" / "square_centre_point.geo"
     text = GOOD.replace('builder = "paper_plate"\ncase = "line_y1"\nh = 0.2',
@@ -321,6 +331,7 @@ def test_mesh_file_checks_pins_and_boundary_sites(comm, mpi_tmp_path):
     assert "the nearest vertex is [0.0, 2.0" in problems["supports.pins[2]"]
 
 
+@pytest.mark.no_mpi
 def test_continuation_table():
     data = dict(BASE, defects=[{"type": "edge_dislocation", "site": "centre",
                                 "burgers": [0.025, 0.0]}],

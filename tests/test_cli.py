@@ -141,6 +141,7 @@ def test_stable_result_says_stable(mpi_tmp_path):
     assert s["diameter"] == pytest.approx(2 * np.sqrt(2), rel=1e-4)
 
 
+@pytest.mark.no_mpi
 def test_round_off_w_is_drawn_flat():
     """A flat state's round-off (max|w| 6e-13 on the 2 x 2 plate) is not magnified (it was
     by 9e11 before); a real deflection still is, and says by how much."""
@@ -189,6 +190,7 @@ def test_far_from_shallow_is_flagged(mpi_tmp_path, capsys):
 # --- the output folder ---------------------------------------------------------------------------
 
 
+@pytest.mark.no_mpi
 def test_output_folder_problems_are_found_before_meshing(mpi_tmp_path, no_meshing, capsys):
     case = str(fold(mpi_tmp_path))
     comm = MPI.COMM_WORLD

@@ -224,6 +224,7 @@ def say(comm, *args):
 # --- 1. the closed forms themselves -----------------------------------------------------------
 
 
+@pytest.mark.no_mpi
 @pytest.mark.parametrize("site", [(0.0, 0.0), (0.3, -0.2)])
 def test_green_function_closed_form(site):
     """Boggio's G: symmetric, G = d_r G = 0 on the edge, Lap^2 G = delta_xi (normalisation)."""
@@ -252,6 +253,7 @@ def test_green_function_closed_form(site):
     assert abs(biharmonic_fd(regular, site[None, :], step)[0]) < 1e-3 * abs(regular(site[None])[0])
 
 
+@pytest.mark.no_mpi
 def test_disclination_closed_form():
     """sigma_rr = Phi_r / r and sigma_thth = Phi_rr of -E Om G(x, 0), by finite differences."""
     r = np.array([0.2, 0.5, 0.9]) * R
@@ -267,6 +269,7 @@ def test_disclination_closed_form():
     assert np.allclose(phi_r / r, s_rr, rtol=1e-6) and np.allclose(phi_rr, s_tt, rtol=1e-6)
 
 
+@pytest.mark.no_mpi
 @pytest.mark.parametrize("burgers", [(B, 0.0), (B * OBLIQUE[0], B * OBLIQUE[1])])
 @pytest.mark.parametrize("site", [(0.0, 0.0), tuple(XI), (0.3, -0.2)])
 def test_dislocation_closed_form(burgers, site):

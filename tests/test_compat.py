@@ -22,6 +22,7 @@ from fvk_dolfinx import compat, utils
 from fvk_dolfinx.geometry import boundary_distance, disc
 
 
+@pytest.mark.no_mpi
 @pytest.mark.parametrize("found", ["0.8.0", "0.12.0", "1.0.0"])
 def test_unsupported_versions_are_refused_naming_both(found):
     with pytest.raises(ImportError) as info:
@@ -31,12 +32,14 @@ def test_unsupported_versions_are_refused_naming_both(found):
     assert "supports DOLFINx 0.9 to 0.11" in message
 
 
+@pytest.mark.no_mpi
 @pytest.mark.parametrize("text, expected", [("0.9.0", (0, 9)), ("0.10.0", (0, 10)),
                                             ("0.11.0.post0", (0, 11))])
 def test_supported_versions_are_accepted(text, expected):
     assert compat.require_supported(text) == expected
 
 
+@pytest.mark.no_mpi
 def test_running_version_is_supported_and_matches_pyproject():
     assert compat.DOLFINX_VERSION == compat.parse_version(dolfinx.__version__)
     spec = (pathlib.Path(__file__).parents[1] / "pyproject.toml").read_text()

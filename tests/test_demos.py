@@ -83,6 +83,7 @@ def test_demo_disclination_growth(mpi_tmp_path):
 
 
 # --- the command line (issue 25): unknown arguments are refused, -o is --output -----------------
+@pytest.mark.no_mpi
 def test_demo_parser_refuses_unknown_arguments(monkeypatch, capsys):
     """``-o`` is ``--output``; a typo or an unknown option is argparse's error (exit 2, the
     argument named) instead of being ignored (parse_known_args did, and the demo then wrote to

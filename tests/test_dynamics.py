@@ -209,6 +209,7 @@ def test_unstable_flat_state_switches_branch(comm):
     assert 0 < traj.rows[0]["Fx_e"] < 0.8e-5
 
 
+@pytest.mark.no_mpi
 def test_kinetic_law_and_refusals():
     """Glide only by default: a force across the Burgers vector moves a dislocation not at
     all; climb with its own mobility; disclinations isotropic; opposite pairs; bad settings

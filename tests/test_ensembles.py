@@ -25,6 +25,7 @@ from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate
 
 
+@pytest.mark.no_mpi
 def test_wall_dipole_lattice():
     """A wall: count sites spacing apart on the line, one Burgers vector, names wall0...; a
     glide dipole: opposite Burgers vectors separation apart along b; a climb dipole across
@@ -46,6 +47,7 @@ def test_wall_dipole_lattice():
     assert math.isclose(sum(d.angle for d in lat), 0.0, abs_tol=1e-15)
 
 
+@pytest.mark.no_mpi
 def test_random_ensemble():
     """round(density x area) dislocations inside the region (at least margin in), min_distance
     apart, Burgers vectors of the given length along the hexagonal directions, neutral (total
@@ -73,6 +75,7 @@ def test_random_ensemble():
     assert len(box) == 10 and all(0 < d.site[0] < 2 and 0 < d.site[1] < 1 for d in box)
 
 
+@pytest.mark.no_mpi
 def test_refusals():
     """Bad values named with what is allowed; a member outside the domain refused with its
     name and site; repeated names refused; an ensemble that cannot fit its min_distance."""

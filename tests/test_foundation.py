@@ -218,6 +218,7 @@ def test_curved_substrate_has_no_flat_state(strip):
     (True, TypeError, "k = True is not allowed"),
     ("1", TypeError, "k = '1' is not allowed"),
 ])
+@pytest.mark.no_mpi
 def test_bad_stiffness_is_refused(stiffness, error, message):
     with pytest.raises(error, match=message):
         Foundation(stiffness)
@@ -230,11 +231,13 @@ def test_bad_stiffness_is_refused(stiffness, error, message):
     ("sin(x", "not a valid expression"),
     ("foo(x)", "is not allowed"),
 ])
+@pytest.mark.no_mpi
 def test_bad_substrate_expressions_are_refused(text, message):
     with pytest.raises(ValueError, match=message):
         parse_expression(text)
 
 
+@pytest.mark.no_mpi
 def test_expression_values():
     f = parse_expression("0.5*exp(-(x**2 + y**2)) + cos(pi*y) - abs(x)")
     x = np.array([[0.3, -1.0], [0.2, 0.5]])
@@ -259,6 +262,7 @@ def test_bad_foundation_arguments(strip):
     ({"stiffness": 1.0, "region": "nowhere"}, "unknown region 'nowhere'"),
     ({"stiffness": 1.0, "depth": 1.0}, "unknown key 'depth'"),
 ])
+@pytest.mark.no_mpi
 def test_case_foundation_refusals(table, message):
     base = {"geometry": {"builder": "rectangle", "size": [1.0, 1.0], "h": 0.5},
             "material": {"E": 1.0, "D": 1.0}, "supports": {}}
@@ -266,6 +270,7 @@ def test_case_foundation_refusals(table, message):
         cases.parse_case(dict(base, foundation=table))
 
 
+@pytest.mark.no_mpi
 def test_case_without_pins_needs_a_foundation():
     base = {"geometry": {"builder": "rectangle", "size": [1.0, 1.0], "h": 0.5},
             "material": {"E": 1.0, "D": 1.0}, "supports": {}}

@@ -62,6 +62,7 @@ def reference_force(angle, x, step=1e-5):
 # --- the reference (numpy only) ---------------------------------------------------------------
 
 
+@pytest.mark.no_mpi
 def test_boggio_green_function():
     """Lap^2 G = 0 away from the source (13-point stencil: small against the size 1/(8 pi) of
     G's fourth derivatives and falling as step^2), G = d_n G = 0 on |x| = 1, symmetry, and the
@@ -89,6 +90,7 @@ def test_boggio_green_function():
     assert math.isclose(h, (1 - x @ x) ** 2 / (16 * math.pi), rel_tol=1e-12)
 
 
+@pytest.mark.no_mpi
 def test_one_dimensional_against_two_dimensional_quadrature():
     """u = int G K_f by the radial ODE (1D) against 2D quadrature of Boggio's G at off-centre
     sites (agree to 1e-7 relative: both converge fast), u' against u's difference, and the
@@ -114,6 +116,7 @@ def test_one_dimensional_against_two_dimensional_quadrature():
     assert abs(dipole - interaction) < 1e-5 * abs(interaction)
 
 
+@pytest.mark.no_mpi
 def test_cored_self_part_matches_the_closed_form():
     """The cored self part at the centre (Boggio's H plus the core's O(r_c^2) term, without the
     free-space constant) plus the free-space part E Om^2 r_c^2 (2 ln r_c + ln 2 + 1 - gamma)

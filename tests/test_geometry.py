@@ -375,6 +375,7 @@ def test_unknown_names_list_the_known_ones(comm):
     )
 
 
+@pytest.mark.no_mpi
 def test_curve_specs_validate_themselves():
     with pytest.raises(ValueError, match="zero length"):
         Segment((1, 1), (1, 1))

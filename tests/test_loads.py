@@ -193,6 +193,7 @@ def test_bad_loads_are_refused():
     ({"shear": "lots"}, "is not a number"),
     ({"uniaxial": -1.0, "direction": 1.0}, "unknown key 'direction'"),
 ])
+@pytest.mark.no_mpi
 def test_case_membrane_load_refusals(table, message):
     base = {"geometry": {"builder": "rectangle", "size": [1.0, 1.0], "h": 0.5},
             "material": {"E": 1.0, "D": 1.0}, "supports": {"edges": SS}}
@@ -200,6 +201,7 @@ def test_case_membrane_load_refusals(table, message):
         cases.parse_case(dict(base, membrane_load=table))
 
 
+@pytest.mark.no_mpi
 def test_case_membrane_load_forms():
     base = {"geometry": {"builder": "rectangle", "size": [1.0, 1.0], "h": 0.5},
             "material": {"E": 1.0, "D": 1.0}, "supports": {"edges": SS}}

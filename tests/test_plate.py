@@ -290,6 +290,7 @@ def test_two_ranks_equal_serial(square_centre):
     ({"E": 1.0, "D": 1.0, "nu": 1.0}, "nu = 1.0"),
     ({"E": 1.0, "D": 1.0, "nu": -1.5}, "nu = -1.5"),
 ])
+@pytest.mark.no_mpi
 def test_bad_material(kwargs, message):
     with pytest.raises(ValueError, match=message.replace(".", r"\.")):
         Material(**kwargs)

@@ -63,6 +63,7 @@ def centre_deflection(n: int, degree: int, beta: float = 8.0) -> float:
     return value_at(wh, (0.5, 0.5, 0.0))
 
 
+@pytest.mark.no_mpi
 def test_navier_series_value():
     assert navier_centre_coefficient() == pytest.approx(0.00406, abs=5e-6)
 

@@ -60,6 +60,7 @@ def bump(alpha):
 # --- the theory (numpy only) ----------------------------------------------------------------
 
 
+@pytest.mark.no_mpi
 def test_flat_pair_force_is_the_disc_closed_form():
     """Without the bump, F_0(d) against the exact disc force of the pair (own image force plus
     2 Hess Phi_b p_a, Phi_b from Boggio's G by central differences: test_forces), agree to 1e-5
@@ -76,6 +77,7 @@ def test_flat_pair_force_is_the_disc_closed_form():
     assert 0.2 < 1 - CRIT.attraction / infinite < 0.4
 
 
+@pytest.mark.no_mpi
 @pytest.mark.parametrize("core", [0.0, 0.02])
 def test_force_is_minus_the_energy_derivative(core):
     """dipole_force against a central difference (step 1e-5) of dipole_energy, Dirac and
@@ -88,6 +90,7 @@ def test_force_is_minus_the_energy_derivative(core):
     assert np.abs(f - fd).max() < 1e-4 * np.abs(f).max()
 
 
+@pytest.mark.no_mpi
 def test_critical_aspect_ratio_is_a_tangency():
     """At alpha_c the force has a double zero at d*: F(d*) and dF/dd(d*) vanish (below 1e-6 of
     |F_0(d*)|, the minimiser's tolerance), F < 0 at every separation in (0.04, 0.6) for
@@ -111,6 +114,7 @@ def test_critical_aspect_ratio_is_a_tangency():
           f"(F_0 = {CRIT.attraction:.4e}); 2b: {double.alpha:.5f}; r_c = 0.02: {cored.alpha:.5f}")
 
 
+@pytest.mark.no_mpi
 def test_refusals():
     """Bad numbers are refused by name."""
     with pytest.raises(ValueError, match="b = -1"):
