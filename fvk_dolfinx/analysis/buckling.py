@@ -289,7 +289,9 @@ def _mode_function(plate, local_values: np.ndarray) -> fem.Function:
 def _generic(plate):
     lo, hi = bounding_box(plate.mesh)
     X = ufl.SpatialCoordinate(plate.mesh)
-    span = np.maximum(hi - lo, 1e-300)
+    # the box as Constants: one compiled form for every mesh
+    span = fem.Constant(plate.mesh, np.maximum(hi - lo, 1e-300)[:2].astype(PETSc.ScalarType))
+    lo = fem.Constant(plate.mesh, np.asarray(lo[:2], dtype=PETSc.ScalarType))
     x, y = (X[0] - lo[0]) / span[0], (X[1] - lo[1]) / span[1]
     return 1.0 + x + 2.0 * y + 3.0 * x * y + x * x
 

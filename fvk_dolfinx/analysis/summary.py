@@ -49,12 +49,18 @@ def _point_numbers(state, probe_radius: float) -> dict[str, dict]:
     K = energy.gaussian_curvature(ufl.split(state.u)[0])
     x = ufl.SpatialCoordinate(plate.mesh)
     dx = plate.dx().reconstruct(metadata={"quadrature_degree": 4})  # the sheet (holes hook)
-    for n, p in pts.items():
-        inside = ufl.conditional(ufl.lt((x[0] - p[0]) ** 2 + (x[1] - p[1]) ** 2,
-                                        probe_radius**2), 1.0, 0.0)
-        area = _integrate(plate, inside, dx)
+    # the point and the radius as Constants: two forms compiled for every point and plate
+    p = fem.Constant(plate.mesh, np.zeros(2, dtype=PETSc.ScalarType))
+    radius = fem.Constant(plate.mesh, PETSc.ScalarType(probe_radius))
+    inside = ufl.conditional(ufl.lt((x[0] - p[0]) ** 2 + (x[1] - p[1]) ** 2, radius**2),
+                             1.0, 0.0)
+    area_form, k_form = fem.form(inside * dx), fem.form(inside * K * dx)
+    for n, xy in pts.items():
+        p.value[:] = xy[:2]
+        area = float(global_sum(plate.comm, fem.assemble_scalar(area_form)))
         if area > 0:
-            out["gaussian_curvature_near"][n] = _integrate(plate, inside * K, dx) / area
+            out["gaussian_curvature_near"][n] = float(
+                global_sum(plate.comm, fem.assemble_scalar(k_form))) / area
     return out
 
 
@@ -71,7 +77,8 @@ def _region_numbers(state) -> dict[str, dict]:
     for n, tag in geo.regions.items():
         area = _integrate(plate, fem.Constant(plate.mesh, 1.0), dxr(tag))
         if area > 0:
-            mean = _integrate(plate, w, dxr(tag)) / area
+            # the mean as a Constant: a float would compile a form for every state
+            mean = fem.Constant(plate.mesh, PETSc.ScalarType(_integrate(plate, w, dxr(tag)) / area))
             var = _integrate(plate, (w - mean) ** 2, dxr(tag)) / area
             out["w_spread"][n] = math.sqrt(max(var, 0.0))
             curv = _integrate(plate, ufl.inner(hess, hess), dxr(tag)) / area

@@ -91,7 +91,8 @@ def shape_invariants(state, centre) -> np.ndarray:
     impose) share them up to the mesh's breaking of the symmetry. Collective."""
     plate = state.plate
     x = ufl.SpatialCoordinate(plate.mesh)
-    r2 = (x[0] - centre[0]) ** 2 + (x[1] - centre[1]) ** 2
+    o = [plate.constant(float(c)) for c in centre[:2]]  # Constants: one form for any centre
+    r2 = (x[0] - o[0]) ** 2 + (x[1] - o[1]) ** 2
     w, phi = ufl.split(state.u)
     hw, hp = ufl.grad(ufl.grad(w)), ufl.grad(ufl.grad(phi))
     en = state.energies()
