@@ -8,6 +8,10 @@
 #   tests/run_all.sh --all          both tiers at once
 #   tests/run_all.sh --serial-only  the serial pass alone (with any of the above before it)
 #
+# The 2-rank pass leaves out (deselects) the tests marked `no_mpi`: those that build no mesh and
+# take no communicator (case-file validation, closed forms in numpy, refusals), which 2 ranks
+# would only repeat; the serial pass fails such a test if it builds a mesh (tests/conftest.py).
+#
 # Further arguments go to pytest in both passes (e.g. tests/test_geometry.py, -x, -k NAME;
 # -m EXPR replaces the tier's selection; -n N replaces the serial pass's 2 workers, -n 0 runs it
 # in one process). Every test has a time limit (pyproject.toml `timeout`, 3 times that for the
