@@ -133,8 +133,12 @@ class BoundaryLoad:
         self.unit = fem.Function(self.value.function_space, name="airy_far_field")
         cx, cy = self.centre
         self.unit.interpolate(lambda x: load.airy(x[0] - cx, x[1] - cy))
+        # the stresses and the centre as Constants: one compiled form for every load and mesh
+        sxx, syy, sxy, ox, oy = (plate.constant(float(v))
+                                 for v in (load.sxx, load.syy, load.sxy, cx, cy))
         x = plate.x
-        self.airy_ufl = load.airy(x[0] - float(cx), x[1] - float(cy))
+        X, Y = x[0] - ox, x[1] - oy
+        self.airy_ufl = 0.5 * syy * X * X + 0.5 * sxx * Y * Y - sxy * X * Y  # load.airy
 
     def set_strength(self, lam: float) -> None:
         """Phi's Dirichlet values at strength lam: ``lam Phi_ff`` (owned and ghost entries)."""
