@@ -178,6 +178,9 @@ class FvKPlate:
         strength: the load parameter lam that multiplies every source.
         petsc_options: options of the linear solves (Newton, stability), under
             ``options_prefix``; default: MUMPS LDL^T (it also gives the inertia).
+        factor: how MUMPS stores that factor (:class:`~fvk_dolfinx.solvers.la.MumpsFactor`:
+            Block Low-Rank, out of core, workspace); default ``MumpsFactor()``: BLR from
+            ``la.BLR_MIN_UNKNOWNS`` unknowns. ``petsc_options`` override it.
         options_prefix: PETSc options prefix, the same on all ranks.
         foundation: an elastic (Winkler) foundation ``k/2 int (w - f)^2`` under the sheet
             (:class:`~fvk_dolfinx.foundation.Foundation`), or None. Not scaled by the
@@ -217,6 +220,7 @@ class FvKPlate:
         strength: float = 1.0,
         petsc_options: dict | None = None,
         options_prefix: str = "fvk_",
+        factor: la.MumpsFactor | None = None,
         foundation: Foundation | None = None,
         membrane_load: MembraneLoad | None = None,
         void_eps: float | None = None,
@@ -233,7 +237,6 @@ class FvKPlate:
         self.degree = int(degree)
         self.beta = float(beta)
         self.options_prefix = options_prefix
-        self.petsc_options = la.MUMPS_LDLT | dict(petsc_options or {})
         self.edge_kinds = supports.check_edges(geometry, edges or {})
         self.pins = _as_pins(pins)  # kept: a plate of another degree is built alike (adaptivity)
         self.foundation = check_foundation(foundation)
@@ -243,6 +246,9 @@ class FvKPlate:
         element = basix.ufl.element("Lagrange", msh.basix_cell(), self.degree)
         self.W = fem.functionspace(msh, basix.ufl.mixed_element([element, element]))
         self.V = [compat.collapse(self.W.sub(i)) for i in range(2)]  # (space, dofs in W) per field
+        unknowns = self.W.dofmap.index_map.size_global * self.W.dofmap.index_map_bs
+        self.petsc_options = (la.MUMPS_LDLT | (factor or la.MumpsFactor()).options(unknowns)
+                              | dict(petsc_options or {}))
         # Two Functions: ``u`` is the plate's current state (what the next solve starts from,
         # changed only by a solve or by the user); the forms are compiled on
         # ``evaluation_point``, which every operation loads its (x, lam) into, so that evaluating

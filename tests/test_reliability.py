@@ -408,3 +408,127 @@ def test_root_errors_reach_every_rank(comm, mpi_tmp_path):
     with pytest.raises(RuntimeError, match="ZeroDivisionError"):
         on_root(comm, lambda: 1 / 0)
     comm.barrier()  # every rank got here: nobody is left in a collective
+
+
+# --- issue 23: the factor's storage (BLR, out of core, workspace) ---------------------------
+@pytest.mark.parametrize("kwargs, match", [
+    ({"low_rank": "yes"}, "low_rank must be True, False or None"),
+    ({"low_rank_tolerance": 0.0}, "low_rank_tolerance must be a number in \\(0, 1e-2\\]"),
+    ({"low_rank_tolerance": 0.1}, "low_rank_tolerance must be a number in \\(0, 1e-2\\]"),
+    ({"out_of_core": 1.5}, "out_of_core must be True or False"),
+    ({"scratch_dir": "/tmp"}, "scratch_dir is for out_of_core=True only"),
+    ({"out_of_core": True, "scratch_dir": "/no/such/folder"}, "is not an existing folder"),
+    ({"workspace_percent": -5}, "workspace_percent must be an integer >= 0"),
+    ({"workspace_percent": 2.5}, "workspace_percent must be an integer >= 0"),
+])
+def test_bad_factor_settings_are_refused(kwargs, match):
+    from fvk_dolfinx.solvers.la import MumpsFactor
+
+    with pytest.raises(ValueError, match=match):
+        MumpsFactor(**kwargs)
+
+
+def test_factor_settings_become_mumps_options(tmp_path):
+    """BLR by default from BLR_MIN_UNKNOWNS on (not below), with CNTL(7); out of core, its
+    folder and ICNTL(14) only when asked for."""
+    from fvk_dolfinx.solvers.la import BLR_MIN_UNKNOWNS, BLR_TOLERANCE, MumpsFactor
+
+    blr = {"mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": BLR_TOLERANCE}
+    assert MumpsFactor().options(BLR_MIN_UNKNOWNS - 1) == {}
+    assert MumpsFactor().options(BLR_MIN_UNKNOWNS) == blr
+    assert MumpsFactor(low_rank=False).options(10 * BLR_MIN_UNKNOWNS) == {}
+    assert MumpsFactor(low_rank=True, low_rank_tolerance=1e-6).options(10) == \
+        blr | {"mat_mumps_cntl_7": 1e-6}
+    assert MumpsFactor(out_of_core=True, scratch_dir=str(tmp_path),
+                       workspace_percent=80).options(10) == {
+        "mat_mumps_icntl_22": 1, "mat_mumps_ooc_tmpdir": str(tmp_path),
+        "mat_mumps_icntl_14": 80}
+
+
+@pytest.fixture(scope="module")
+def unstable_flat():
+    """The flat disclination pi/3 at E = 40 on h = 0.03 (8.4e4 unknowns): above its critical
+    strength, so J has negative directions beyond Phi's (stability count 28 with P2 here;
+    docs/PERFORMANCE.md). Fronts of this size are large enough for BLR to compress."""
+    geo = paper_plate(MPI.COMM_WORLD, "centre_point", h=0.03)
+    plate = FvKPlate(geo, MAT, [WedgeDisclination("centre", np.pi / 3)], pins=CORNERS4)
+    return plate, plate.solve()
+
+
+def _newton_factor(plate):
+    from fvk_dolfinx.solvers.newton import workspace
+
+    return workspace(plate).snes.getKSP().getPC().getFactorMatrix()
+
+
+def test_blr_inertia_equals_the_full_rank_one(unstable_flat):
+    """The stability count from a BLR factor (compressed: fewer factor entries than full
+    rank) equals the full-rank one on a state with a known positive count, at the default
+    tolerance and at 1e-6 (100 x it; 1e-3 changed a count by one at 1.3e5 unknowns,
+    docs/PERFORMANCE.md); the BLR options reach Newton's factor."""
+    from fvk_dolfinx.solvers.la import BLR_TOLERANCE, MumpsFactor
+
+    plate, flat = unstable_flat
+    exact = plate.stability(flat.u.x.petsc_vec, flat.lam)
+    assert exact == 28  # measured with full-rank LDL^T; > 0: the flat state is unstable
+    for tol in (BLR_TOLERANCE, 1e-6):
+        blr = FvKPlate(plate.geometry, MAT, plate.defects, pins=CORNERS4,
+                       factor=MumpsFactor(low_rank=True, low_rank_tolerance=tol),
+                       options_prefix="blr_")
+        state = blr.solve()
+        assert blr.stability(state.u.x.petsc_vec, state.lam) == exact
+        F = _newton_factor(blr)
+        assert (F.getMumpsIcntl(35), F.getMumpsCntl(7)) == (2, tol)
+        # compression happened (INFOG(35) effective entries < INFOG(29) full-rank entries)
+        assert F.getMumpsInfog(35) < F.getMumpsInfog(29)
+        # Same state: the flat solve's Pi agrees to Newton's tolerance (steps 1e-8)
+        assert state.energies()["pi"] == pytest.approx(flat.energies()["pi"], rel=1e-7)
+        blr.destroy()
+
+
+def test_out_of_core_factor_gives_the_same_state(unstable_flat, mpi_tmp_path):
+    """Out of core (ICNTL(22) = 1, files in the given folder, workspace ICNTL(14) = 60): the
+    same count and Pi, and MUMPS's in-memory size (INFOG(22)) below the in-core one."""
+    from fvk_dolfinx.solvers.la import MumpsFactor
+
+    plate, flat = unstable_flat
+    ooc = FvKPlate(plate.geometry, MAT, plate.defects, pins=CORNERS4, options_prefix="ooc_",
+                   factor=MumpsFactor(out_of_core=True, scratch_dir=str(mpi_tmp_path),
+                                      workspace_percent=60))
+    state = ooc.solve()
+    assert ooc.stability(state.u.x.petsc_vec, state.lam) == \
+        plate.stability(flat.u.x.petsc_vec, flat.lam)
+    assert state.energies()["pi"] == pytest.approx(flat.energies()["pi"], rel=1e-7)
+    F, F_in_core = _newton_factor(ooc), _newton_factor(plate)
+    assert (F.getMumpsIcntl(22), F.getMumpsIcntl(14)) == (1, 60)
+    assert F.getMumpsInfog(22) < 0.6 * F_in_core.getMumpsInfog(22)  # measured 0.28 (1 rank)
+    ooc.destroy()
+
+
+def test_newton_and_inertia_recover_from_a_short_mumps_workspace(square):
+    """A factorisation that runs out of MUMPS workspace (INFOG(1) = -9; forced here by
+    ICNTL(14) = -50, i.e. half the estimate: the rare 2-rank failure of delayed pivots) makes
+    Newton's linear solve fail (DIVERGED_LINEAR_SOLVE) and the inertia meaningless: both are
+    factored again with ICNTL(14) = 50 (la.enlarge_workspace) and give the state and count of
+    the default workspace."""
+    from fvk_dolfinx.solvers import la
+
+    defects = [WedgeDisclination("centre", np.pi / 3)]
+    reference = FvKPlate(square, MAT, defects, pins=CORNERS4)
+    flat = reference.solve()
+    short = FvKPlate(square, MAT, defects, pins=CORNERS4, options_prefix="short_",
+                     petsc_options={"mat_mumps_icntl_14": -50})
+    state = short.solve()
+    assert state.energies()["pi"] == pytest.approx(flat.energies()["pi"], rel=1e-10)
+    F = _newton_factor(short)
+    assert (F.getMumpsInfog(1), F.getMumpsIcntl(14)) == (0, 50)
+    assert (F.getMumpsIcntl(24), F.getMumpsIcntl(13)) == (1, 1)  # the LDL^T's controls kept
+    assert short.stability() == reference.stability() > 0
+    # A KSP of its own (create_ksp, the path of la.inertia) recovers alike
+    J = short.create_jacobian()
+    short.jacobian(state.u.x.petsc_vec, state.lam, J)
+    ksp = la.create_ksp(short.comm, "short_ksp_", la.MUMPS_LDLT | {"mat_mumps_icntl_14": -50}, J)
+    assert ksp.getPC().getFactorMatrix().getMumpsInfog(1) == 0
+    assert la.inertia(ksp, J)[0] - short.n_free_airy == reference.stability()
+    ksp.destroy()
+    J.destroy()

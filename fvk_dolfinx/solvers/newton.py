@@ -386,6 +386,14 @@ def _attempt(snes: PETSc.SNES, ws: NewtonWorkspace, x: PETSc.Vec):
         x.copy(work)
     snes.solve(None, work)
     reason, its = snes.getConvergedReason(), snes.getIterationNumber()
+    for _ in range(2):  # MUMPS out of workspace (rare, parallel LDL^T): again with more
+        if reason != PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE or \
+                not la.enlarge_workspace(snes.getKSP(), ws.J):
+            break
+        ws.history = []
+        x.copy(work) if ws.weights is None else work.pointwiseDivide(x, ws.weights)
+        snes.solve(None, work)
+        reason, its = snes.getConvergedReason(), snes.getIterationNumber()
     if reason > 0:
         x.pointwiseMult(work, ws.weights) if ws.weights is not None else work.copy(x)
     return reason, its, list(ws.history)
