@@ -58,6 +58,10 @@ def _args(argv=None):
     p.add_argument("--flat-from", type=int, default=700_000,
                    help="from this many unknowns: the flat state and the factor sweep only "
                         "(no buckled solve)")
+    p.add_argument("--no-sweep-ooc", action="store_true",
+                   help="leave the out-of-core factor out of the sweeps")
+    p.add_argument("--machine-gb", type=float, default=20.0,
+                   help="memory of this machine for MUMPS (GB), for the largest-size estimate")
     p.add_argument("--report", help="print the tables of a scaling.json again")
     p.add_argument("--out", default="scratch/scaling")
     p.add_argument("--worker", help=argparse.SUPPRESS)
@@ -116,7 +120,7 @@ def _entries(v):
     return v if v >= 0 else -v * 1e6  # MUMPS: negative means millions
 
 
-def factor_sweep(plate, flat, tolerances):
+def factor_sweep(plate, flat, tolerances, ooc=True):
     """Each factor storage on the flat state's J, one at a time in a fresh KSP (analysis +
     numeric factorisation, then a numeric refactorisation): seconds, MUMPS memory, entries,
     flops and the negative-pivot count, against the full-rank count (the first entry)."""
@@ -127,7 +131,7 @@ def factor_sweep(plate, flat, tolerances):
     J.setOption(J.Option.SYMMETRIC, True)
     configs = [("full", 0.0, {})] + [
         ("blr", tol, {"mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": tol}) for tol in tolerances
-    ] + [("ooc", 0.0, {"mat_mumps_icntl_22": 1})]
+    ] + ([("ooc", 0.0, {"mat_mumps_icntl_22": 1})] if ooc else [])
     out = []
     for label, tol, extra in configs:
         plate.comm.barrier()
@@ -188,7 +192,8 @@ def worker(spec):
                 "max_w": flat.max_abs_deflection(), "stability": row["stability_flat"]}
         row |= _factor_info(plate)
         plate.destroy()  # Newton's factor: the sweep's factors come one at a time
-        row["sweep"] = factor_sweep(plate, flat, spec.get("sweep") or [])
+        row["sweep"] = factor_sweep(plate, flat, spec.get("sweep") or [],
+                                    spec.get("sweep_ooc", True))
         return _finish(comm, row)
     if spec["mode"] == "full" and spec.get("sweep"):
         row["sweep"] = factor_sweep(plate, flat, spec["sweep"])
@@ -253,7 +258,7 @@ def run_all(args):
                 sweep = [float(v) for v in args.sweep.split(",") if v] \
                     if ranks == 1 or flat_only else []
                 spec = {"h": h, "mode": mode, "blr_tol": args.blr_tol, "sweep": sweep,
-                        "buckled": not flat_only}
+                        "buckled": not flat_only, "sweep_ooc": not args.no_sweep_ooc}
                 cmd = [sys.executable, str(HERE), "--worker", json.dumps(spec)]
                 if ranks > 1:
                     cmd = ["mpirun", "-n", str(ranks)] + cmd
@@ -280,7 +285,7 @@ def _fmt(v, spec=".3g"):
     return format(v, spec) if isinstance(v, float) else str(v)
 
 
-def tables(rows, skipped) -> str:
+def tables(rows, skipped, machine_gb=20.0) -> str:
     lines = ["## Per configuration", "",
              "| unknowns | ranks | mode | its | s/it | s/factorisation | MUMPS MB/rank | "
              "MUMPS MB total | peak RSS MB/rank | factor Mentries | GFlop | Pi | max abs w | "
@@ -322,7 +327,7 @@ def tables(rows, skipped) -> str:
     for ranks, w in sorted(wins.items()):
         lines.append(f"- {ranks} rank(s): BLR wins at " + ", ".join(
             f"{n:,}: {'yes' if y else 'no'}" for n, y in sorted(w)))
-    lines += _size_table(rows) + _sweep_table(rows) + _model(rows)
+    lines += _size_table(rows) + _sweep_table(rows) + _model(rows, machine_gb=machine_gb)
     if skipped:
         lines += ["", "Skipped: " + "; ".join(skipped)]
     return "\n".join(lines)
@@ -365,12 +370,22 @@ def _fit(points):
 
 
 def _sweep_points(rows, ranks, label, tol):
-    """{unknowns: sweep entry} of one factor storage on ``ranks`` ranks."""
-    return {r["unknowns"]: s for r in rows if r["ranks"] == ranks
-            for s in r.get("sweep", []) if s.get("label", "blr") == label and s["tol"] == tol}
+    """{unknowns: sweep entry} of one factor storage on ``ranks`` ranks; where a size has no
+    sweep, the Newton run of that storage (its factor's figures, its numeric factorisation
+    time)."""
+    from fvk_dolfinx.solvers.la import BLR_TOLERANCE
+
+    out = {r["unknowns"]: {"gflop": r["gflop"], "mem_mb_total": r["mem_mb_total"],
+                           "numeric_s": r["factor_s"]}
+           for r in rows if r["ranks"] == ranks and r["mode"] == label
+           and (label != "blr" or (r["blr_tol"] or BLR_TOLERANCE) == tol)
+           and math.isfinite(r["factor_s"])}
+    out |= {r["unknowns"]: s for r in rows if r["ranks"] == ranks
+            for s in r.get("sweep", []) if s.get("label") == label and s["tol"] == tol}
+    return out
 
 
-def _model(rows, target=1e7, node_gb=(24, 192)):
+def _model(rows, target=1e7, node_gb=(24, 192), machine_gb=20.0):
     """Fit flops and MUMPS memory of the serial factor sweeps (full rank, BLR at the plate's
     tolerance) as a N^p through the smallest and largest size; the flop rate of the largest
     serial factorisation and the memory overhead of 2 ranks over 1 (same size) give the
@@ -378,7 +393,7 @@ def _model(rows, target=1e7, node_gb=(24, 192)):
     from fvk_dolfinx.solvers.la import BLR_TOLERANCE
 
     lines = ["", f"## Model of a {target:.0e}-unknown factorisation", ""]
-    for label, tol in (("full", 0.0), ("blr", BLR_TOLERANCE)):
+    for label, tol in (("full", 0.0), ("blr", BLR_TOLERANCE), ("ooc", 0.0)):
         one, two = (_sweep_points(rows, ranks, label, tol) for ranks in (1, 2))
         if len(one) < 2:
             lines.append(f"- {label}: fewer than two sizes measured, no fit")
@@ -396,6 +411,9 @@ def _model(rows, target=1e7, node_gb=(24, 192)):
             f"x{overhead:.2f} in total on 2 ranks (measured at {pair or 0:,}); "
             f"{rate:.1f} GFlop/s per core measured at {big:,} -> "
             f"{gflop / rate / 3600:.2f} core-hours per numeric factorisation")
+        fits = (machine_gb * 1024 / a_m) ** (1 / p_m)
+        lines.append(f"  - largest N whose MUMPS memory fits {machine_gb:g} GB here (1 rank): "
+                     f"{fits:.2g}")
         for gb in node_gb:
             usable = 0.75 * gb  # the rest: mesh, forms, vectors, MPI buffers, the OS
             nodes = math.ceil(mem_gb * overhead / usable)
@@ -411,12 +429,12 @@ def main(argv=None):
         return
     if args.report:
         data = json.loads(pathlib.Path(args.report).read_text())
-        print(tables(data["rows"], data["skipped"]))
+        print(tables(data["rows"], data["skipped"], args.machine_gb))
         return
     load0 = _load()
     t0 = time.perf_counter()
     rows, skipped = run_all(args)
-    text = tables(rows, skipped)
+    text = tables(rows, skipped, args.machine_gb)
     text += (f"\n\nLoad (1 min) at the start {load0}, at the end {_load()}; "
              f"{time.perf_counter() - t0:.0f} s in all; nproc {os.cpu_count()}.")
     print(text)
