@@ -62,7 +62,8 @@ def _args(argv=None):
                    help="leave the out-of-core factor out of the sweeps")
     p.add_argument("--machine-gb", type=float, default=20.0,
                    help="memory of this machine for MUMPS (GB), for the largest-size estimate")
-    p.add_argument("--report", help="print the tables of a scaling.json again")
+    p.add_argument("--report", help="print the tables of (comma-separated) scaling.json "
+                                    "files of earlier runs again")
     p.add_argument("--out", default="scratch/scaling")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     return p.parse_args(argv)
@@ -173,7 +174,8 @@ def worker(spec):
 
     PETSc.Log.begin()
     comm = MPI.COMM_WORLD
-    row = dict(spec, load_start=_load(), ranks=comm.size)
+    row = {k: v for k, v in spec.items() if k != "sweep"} | {"load_start": _load(),
+                                                             "ranks": comm.size}
     t0 = time.perf_counter()
     geo = paper_plate(comm, "centre_point", h=spec["h"])
     plate = FvKPlate(geo, Material(40.0, 0.01), [WedgeDisclination("centre", np.pi / 3)],
@@ -349,8 +351,8 @@ def _sweep_table(rows):
              "| unknowns | ranks | factor | CNTL(7) | s (analysis + numeric) | s numeric | "
              "MUMPS MB/rank | MUMPS MB total | factor Mentries | GFlop | negative pivots | "
              "exact | load |", "|" + "---|" * 13]
-    for r in sorted((r for r in rows if r.get("sweep")), key=lambda r: (r["unknowns"],
-                                                                        r["ranks"])):
+    swept = [r for r in rows if r.get("sweep") and isinstance(r["sweep"][0], dict)]
+    for r in sorted(swept, key=lambda r: (r["unknowns"], r["ranks"])):
         exact = r["sweep"][0]["negative"]
         for s in r["sweep"]:
             lines.append(f"| {r['unknowns']:,} | {r['ranks']} | {s.get('label', 'blr')} | "
@@ -381,7 +383,8 @@ def _sweep_points(rows, ranks, label, tol):
            and (label != "blr" or (r["blr_tol"] or BLR_TOLERANCE) == tol)
            and math.isfinite(r["factor_s"])}
     out |= {r["unknowns"]: s for r in rows if r["ranks"] == ranks
-            for s in r.get("sweep", []) if s.get("label") == label and s["tol"] == tol}
+            for s in r.get("sweep", []) if isinstance(s, dict) and s.get("label") == label
+            and s["tol"] == tol}
     return out
 
 
@@ -428,8 +431,11 @@ def main(argv=None):
         worker(json.loads(args.worker))
         return
     if args.report:
-        data = json.loads(pathlib.Path(args.report).read_text())
-        print(tables(data["rows"], data["skipped"], args.machine_gb))
+        rows, skipped = [], []
+        for name in args.report.split(","):
+            data = json.loads(pathlib.Path(name).read_text())
+            rows, skipped = rows + data["rows"], skipped + data["skipped"]
+        print(tables(rows, skipped, args.machine_gb))
         return
     load0 = _load()
     t0 = time.perf_counter()

@@ -64,6 +64,7 @@ from fvk_dolfinx.geometry import (
 from fvk_dolfinx.loads import MembraneLoad
 from fvk_dolfinx.material import Material
 from fvk_dolfinx.plate import FvKPlate, SolveWarning
+from fvk_dolfinx.solvers.la import MumpsFactor
 from fvk_dolfinx.solvers.newton import NewtonError
 from fvk_dolfinx.state import FvKState, Profile, SoftSpectrum
 
@@ -90,6 +91,7 @@ __all__ = [
     "Material",
     "Mobility",
     "MembraneLoad",
+    "MumpsFactor",
     "NewtonError",
     "PlasticDensities",
     "Polyline",
