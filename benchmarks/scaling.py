@@ -9,7 +9,11 @@ stability count is a known negative count), the buckled solve from the saddle pe
 Pi, max|w| and both stability counts; per numeric factorisation its seconds (PETSc log
 event), MUMPS's effective memory (INFOG(21) max per rank, INFOG(22) total, MB), factor
 entries (INFOG(29) full rank, INFOG(35) effective) and flops (RINFOG(3), BLR RINFOG(14));
-peak RSS per rank; the 1-minute load before and after.
+peak RSS per rank; the 1-minute load before and after. The serial full-rank run (and, from
+``--flat-from`` unknowns on, the one run per rank count, which then skips the buckled solve)
+also factors the flat state's J with every storage in turn (full rank, BLR at each
+``--sweep`` CNTL(7), out of core): seconds, memory, flops and the negative-pivot count against
+the full-rank one.
 
 It prints (rank 0 of the driver) the tables with verdicts: BLR and out-of-core against the
 full-rank factor (Pi, max|w| unchanged to 1e-7 relative, stability counts equal), whether
@@ -20,6 +24,7 @@ before each, the available memory is checked against an estimate from the smalle
 (``--reserve-gb`` kept free), and a configuration that would not fit is skipped and named.
 
     ./fvk-env python3 benchmarks/scaling.py --h 0.012,0.006 --out scratch/scaling
+    ./fvk-env python3 benchmarks/scaling.py --report scratch/a/scaling.json,scratch/b/...
 """
 
 from __future__ import annotations
@@ -250,13 +255,15 @@ def run_all(args):
     hs = [float(v) for v in args.h.split(",")]
     for h in hs:
         for ranks in (int(v) for v in args.ranks.split(",")):
-            for mode in args.modes.split(","):
+            for i, mode in enumerate(args.modes.split(",")):
+                flat_only = 9.33 * (2 / h) ** 2 >= args.flat_from  # P2 here: N ~ 9.33 (2/h)^2
+                if flat_only and i > 0:
+                    continue  # the first mode's sweep factors J with every storage
                 need, free = _estimate_gb(rows, mode, ranks, h), _available_gb()
                 if need > min(args.max_gb, free - args.reserve_gb):
                     skipped.append(f"h {h} {mode} {ranks} rank(s): ~{need:.1f} GB needed, "
                                    f"{free:.1f} GB available")
                     continue
-                flat_only = 9.33 * (2 / h) ** 2 >= args.flat_from  # P2 here: N ~ 9.33 (2/h)^2
                 sweep = [float(v) for v in args.sweep.split(",") if v] \
                     if ranks == 1 or flat_only else []
                 spec = {"h": h, "mode": mode, "blr_tol": args.blr_tol, "sweep": sweep,
@@ -355,7 +362,8 @@ def _sweep_table(rows):
     for r in sorted(swept, key=lambda r: (r["unknowns"], r["ranks"])):
         exact = r["sweep"][0]["negative"]
         for s in r["sweep"]:
-            lines.append(f"| {r['unknowns']:,} | {r['ranks']} | {s.get('label', 'blr')} | "
+            label = s.get("label", "blr" if s["tol"] else "full")
+            lines.append(f"| {r['unknowns']:,} | {r['ranks']} | {label} | "
                          f"{s['tol']:g} | {s['seconds']:.2f} | {s.get('numeric_s', 0):.2f} | "
                          f"{s.get('mem_mb_max_rank', '')} | {s['mem_mb_total']} | "
                          f"{s['entries'] / 1e6:.1f} | {s.get('gflop', 0):.1f} | "
