@@ -310,8 +310,8 @@ def tables(rows, skipped, machine_gb=20.0) -> str:
             f"{r['load_start']} / {r['load_end']} |")
     lines += ["", "## Verdicts against the full-rank factor (same size and ranks)", "",
               "| unknowns | ranks | mode | rel. change Pi | rel. change max abs w | "
-              "stability counts | memory / full | time per factorisation / full | verdict |",
-              "|" + "---|" * 9]
+              "stability counts | memory / full | time per factorisation / full | "
+              "Newton solve time / full | verdict |", "|" + "---|" * 10]
     wins = {}
     for r in key:
         full = next((f for f in rows if f["mode"] == "full" and f["unknowns"] == r["unknowns"]
@@ -324,15 +324,19 @@ def tables(rows, skipped, machine_gb=20.0) -> str:
                                                          full["stability_flat"])
         mem = r["mem_mb_total"] / full["mem_mb_total"]
         tim = r["factor_s"] / full["factor_s"]
+        newton = r["newton_s"] / full["newton_s"] if "newton_s" in r else float("nan")
         ok = dpi <= RESULT_RTOL and dw <= RESULT_RTOL and same
         if r["mode"] == "blr" or (r["mode"] == "default" and r["blr"]):
-            wins.setdefault(r["ranks"], []).append((r["unknowns"], mem < 1 and tim <= TIME_SLACK))
+            wins.setdefault(r["ranks"], []).append(
+                (r["unknowns"], mem < 1 and tim <= TIME_SLACK and not newton > TIME_SLACK))
         lines.append(f"| {r['unknowns']:,} | {r['ranks']} | {r['mode']} | {dpi:.1e} | "
                      f"{dw:.1e} | {'equal' if same else 'DIFFERENT'} | {mem:.2f} | {tim:.2f} | "
+                     f"{newton:.2f} | "
                      f"{'unchanged (met)' if ok else 'CHANGED (missed)'} |")
     lines += ["", f"Tolerance: {RESULT_RTOL:g} relative (Newton's step test 1e-8, x10); the "
               "counts must be equal. BLR wins = less memory and at most "
-              f"{TIME_SLACK} x the full-rank time per factorisation."]
+              f"{TIME_SLACK} x the full-rank time per factorisation and per Newton solve "
+              "(BLR's inexact steps can add iterations)."]
     for ranks, w in sorted(wins.items()):
         lines.append(f"- {ranks} rank(s): BLR wins at " + ", ".join(
             f"{n:,}: {'yes' if y else 'no'}" for n, y in sorted(w)))

@@ -179,8 +179,8 @@ class FvKPlate:
         petsc_options: options of the linear solves (Newton, stability), under
             ``options_prefix``; default: MUMPS LDL^T (it also gives the inertia).
         factor: how MUMPS stores that factor (:class:`~fvk_dolfinx.solvers.la.MumpsFactor`:
-            Block Low-Rank, out of core, workspace); default ``MumpsFactor()``: BLR from
-            ``la.BLR_MIN_UNKNOWNS`` unknowns. ``petsc_options`` override it.
+            Block Low-Rank, out of core, workspace); default ``MumpsFactor()``: full rank
+            (BLR from ``la.BLR_MIN_UNKNOWNS`` unknowns if set). ``petsc_options`` override it.
         options_prefix: PETSc options prefix, the same on all ranks.
         foundation: an elastic (Winkler) foundation ``k/2 int (w - f)^2`` under the sheet
             (:class:`~fvk_dolfinx.foundation.Foundation`), or None. Not scaled by the

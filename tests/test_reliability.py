@@ -429,14 +429,18 @@ def test_bad_factor_settings_are_refused(kwargs, match):
 
 
 def test_factor_settings_become_mumps_options(tmp_path):
-    """BLR by default from BLR_MIN_UNKNOWNS on (not below), with CNTL(7); out of core, its
-    folder and ICNTL(14) only when asked for."""
-    from fvk_dolfinx.solvers.la import BLR_MIN_UNKNOWNS, BLR_TOLERANCE, MumpsFactor
+    """BLR by default from BLR_MIN_UNKNOWNS on (not below; never while it is None, as
+    measured), with CNTL(7); out of core, its folder and ICNTL(14) only when asked for."""
+    from fvk_dolfinx.solvers import la
+    from fvk_dolfinx.solvers.la import BLR_TOLERANCE, MumpsFactor
 
     blr = {"mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": BLR_TOLERANCE}
-    assert MumpsFactor().options(BLR_MIN_UNKNOWNS - 1) == {}
-    assert MumpsFactor().options(BLR_MIN_UNKNOWNS) == blr
-    assert MumpsFactor(low_rank=False).options(10 * BLR_MIN_UNKNOWNS) == {}
+    assert la.BLR_MIN_UNKNOWNS is None and MumpsFactor().options(10**9) == {}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(la, "BLR_MIN_UNKNOWNS", 500_000)
+        assert MumpsFactor().options(499_999) == {}
+        assert MumpsFactor().options(500_000) == blr
+    assert MumpsFactor(low_rank=False).options(10**9) == {}
     assert MumpsFactor(low_rank=True, low_rank_tolerance=1e-6).options(10) == \
         blr | {"mat_mumps_cntl_7": 1e-6}
     assert MumpsFactor(out_of_core=True, scratch_dir=str(tmp_path),

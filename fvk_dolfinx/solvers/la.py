@@ -7,9 +7,10 @@ null-pivot detection (ICNTL(24) = 1) and the root node factored without ScaLAPAC
 stability count follows (docs/theory.md, "Stability"). :data:`MUMPS_LDLT` is that set of
 options, written once.
 
-:class:`MumpsFactor` says how that factor is stored: full rank in memory (the default below
-:data:`BLR_MIN_UNKNOWNS` unknowns), Block Low-Rank (BLR, ICNTL(35) = 2, dropping tolerance
-CNTL(7); the default above) or out of core (ICNTL(22) = 1: the factor is written to files).
+:class:`MumpsFactor` says how that factor is stored: full rank in memory (the default),
+Block Low-Rank (BLR, ICNTL(35) = 2, dropping tolerance CNTL(7); the default from
+:data:`BLR_MIN_UNKNOWNS` unknowns, which is None: it won at no measured size) or out of core
+(ICNTL(22) = 1: the factor is written to files, 0.17-0.28 of the memory).
 Measured in docs/PERFORMANCE.md ("Memory of the direct solver").
 """
 
@@ -47,8 +48,10 @@ MUMPS_LDLT: dict[str, Any] = {
 }
 
 
-#: Unknowns from which :class:`MumpsFactor` uses BLR by default (docs/PERFORMANCE.md).
-BLR_MIN_UNKNOWNS = 500_000
+#: Unknowns from which :class:`MumpsFactor` uses BLR by default; None: never. BLR won at no
+#: measured size (2.6e5, 1e6 unknowns): its inexact Newton steps cost more iterations than
+#: its cheaper factorisations save (docs/PERFORMANCE.md, "Memory of the direct solver").
+BLR_MIN_UNKNOWNS: int | None = None
 #: BLR's default dropping tolerance CNTL(7): the largest at which every measured inertia was
 #: still exact, with a margin (docs/PERFORMANCE.md).
 BLR_TOLERANCE = 1e-8
@@ -66,7 +69,7 @@ class MumpsFactor:
         low_rank: Block Low-Rank factorisation (ICNTL(35) = 2): off-diagonal blocks of the
             fronts compressed to low rank up to ``low_rank_tolerance``; less memory and fewer
             flops, the factor of a matrix within about that relative distance of J. None
-            (default): on from :data:`BLR_MIN_UNKNOWNS` unknowns.
+            (default): on from :data:`BLR_MIN_UNKNOWNS` unknowns (None: off).
         low_rank_tolerance: BLR dropping tolerance CNTL(7), in (0, 1e-2]. A BLR step is
             inexact to about this relative accuracy times J's conditioning: Newton then
             converges linearly at the end (the results are the residual's, unchanged), and
@@ -112,7 +115,9 @@ class MumpsFactor:
 
     def uses_low_rank(self, unknowns: int) -> bool:
         """Whether a matrix of ``unknowns`` rows is factored with BLR."""
-        return unknowns >= BLR_MIN_UNKNOWNS if self.low_rank is None else self.low_rank
+        if self.low_rank is None:
+            return BLR_MIN_UNKNOWNS is not None and unknowns >= BLR_MIN_UNKNOWNS
+        return self.low_rank
 
     def options(self, unknowns: int) -> dict[str, Any]:
         """The ``mat_mumps_*`` options for a matrix of ``unknowns`` rows."""
