@@ -451,7 +451,7 @@ def test_factor_settings_become_mumps_options(tmp_path):
 
 @pytest.fixture(scope="module")
 def unstable_flat():
-    """The flat disclination pi/3 at E = 40 on h = 0.03 (8.4e4 unknowns): above its critical
+    """The flat disclination pi/3 at E = 40 on h = 0.03 (4.2e4 unknowns): above its critical
     strength, so J has negative directions beyond Phi's (stability count 28 with P2 here;
     docs/PERFORMANCE.md). Fronts of this size are large enough for BLR to compress."""
     geo = paper_plate(MPI.COMM_WORLD, "centre_point", h=0.03)
