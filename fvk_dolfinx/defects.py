@@ -29,13 +29,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mpi4py import MPI
-from petsc4py import PETSc
 
 import dolfinx
 import numpy as np
 import ufl
-from dolfinx import fem
 
+from fvk_dolfinx.core_field import CoreField
 from fvk_dolfinx.utils import point_segment_distances
 
 __all__ = [
@@ -59,6 +58,7 @@ __all__ = [
     "cored_dislocation_energy",
     "core_refinement",
     "energy_mesh_dependence",
+    "plate_cores",
     "CORE_FORCE_EXCLUSION",
     "FORCE_CLEARANCE",
 ]
@@ -208,11 +208,67 @@ def core_resolution(plate, site: np.ndarray, core_radius: float) -> float:
     return plate.comm.allreduce(local, op=MPI.MAX)
 
 
+_FIELDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def plate_cores(plate) -> CoreField | None:
+    """The plate's :class:`~fvk_dolfinx.core_field.CoreField`: all its cored point defects as
+    one source field (made, filled and checked at the first call, collective), or None if it
+    has none."""
+    if plate not in _FIELDS:
+        cored = [d for d in plate.defects
+                 if isinstance(d, _CoredPoint) and d.core_radius is not None]
+        field = None
+        if cored:
+            field = CoreField(plate, cored, 2 * plate.degree + CORE_QUADRATURE_EXTRA)
+            _check_cores(plate, field, range(len(cored)), stacklevel=6)  # the FvKPlate(...)
+            for d in {id(d): d for d in cored}.values():  # each once (it may be listed twice)
+                d._link(plate, field)
+        _FIELDS[plate] = field
+    return _FIELDS[plate]
+
+
+def _check_cores(plate, field: CoreField, indices, stacklevel=2):
+    """Refuse a mesh that cannot resolve a core, or a core cut by the boundary (collective;
+    the field's sites must already be those checked)."""
+    indices = list(indices)
+    h_near = field.resolution(indices)
+    masses = field.masses(indices)
+    chords = plate.boundary_chords()[0]
+    for k, h, mass in zip(indices, h_near, masses, strict=True):
+        rc, xy = field.defects[k].core_radius, field.sites[k]
+        owner = f"{type(field.defects[k]).__name__} at ({xy[0]:.6g}, {xy[1]:.6g})"
+        if h > rc:
+            raise ValueError(
+                f"{owner}: core_radius = {rc:g} is smaller than the cells "
+                f"near the site (diameter {h:.3g}); refine there to <= r_c / "
+                f"{CORE_CELLS_PER_RADIUS:g} (make the site a named point of the geometry and "
+                f"refine = {{name: ({rc / CORE_CELLS_PER_RADIUS:.3g}, "
+                f"{CORE_REFINE_EXTENT * rc:.3g})}}, see defects.core_refinement) or take a "
+                "larger core_radius")
+        if h > 2.0 * rc / CORE_CELLS_PER_RADIUS and plate.comm.rank == 0:
+            warnings.warn(f"{owner}: cells of diameter {h:.3g} near a "
+                          f"core of radius {rc:g}; energies are accurate from about r_c / "
+                          f"{CORE_CELLS_PER_RADIUS:g}", stacklevel=stacklevel)
+        if abs(mass - 1.0) > CORE_MASS_TOL:
+            raise ValueError(
+                f"{owner}: only {mass:.4f} of the core's charge lies in the "
+                f"plate (core_radius = {rc:g}); the core is cut by the boundary (keep the site "
+                f"at least {CORE_REFINE_EXTENT:g} r_c inside) or under-resolved")
+        gap = float(np.min(point_segment_distances(xy, chords)))
+        if gap < FORCE_CLEARANCE * rc and plate.comm.rank == 0:
+            warnings.warn(f"{owner}: {gap:.4g} from the boundary, less than {FORCE_CLEARANCE:g} "
+                          f"r_c = {FORCE_CLEARANCE * rc:.4g}: its configurational force "
+                          f"(defect_forces) needs an annulus outside {CORE_FORCE_EXCLUSION:g} r_c "
+                          "and a few cells more inside the plate, and may not be computed here",
+                          stacklevel=stacklevel)
+
+
 class _CoredPoint(Defect):
     """A point defect whose Dirac may be spread over a Gaussian core (see :func:`core_kernel`).
 
-    The site of a cored defect enters the forms as a Constant; each plate built with the
-    defect keeps one, and assigning ``site`` updates them all (and checks the mesh again).
+    The cores of a plate are one source field (:func:`plate_cores`); assigning ``site``
+    refills it in every plate built with the defect (and checks the mesh again).
     """
 
     def _check_core(self, owner: str):
@@ -223,80 +279,45 @@ class _CoredPoint(Defect):
         if self.name is not None and not isinstance(self.name, str):
             raise ValueError(f"{owner}: name = {self.name!r} is not allowed; it must be a "
                              "string (or None)")
-        object.__setattr__(self, "_links", [])  # (weakref to a plate, site Constant or None)
+        object.__setattr__(self, "_links", [])  # (weakref to a plate, its CoreField or None)
 
     def __setattr__(self, name, value):
         if name == "site" and self.__dict__.get("_links"):
             self._move(value)
         object.__setattr__(self, name, value)
 
-    def _link(self, plate, constant, mass=None):
+    def _link(self, plate, field):
         self._links[:] = [k for k in self._links if k[0]() is not None and k[0]() is not plate]
-        self._links.append((weakref.ref(plate), constant, mass))
+        self._links.append((weakref.ref(plate), field))
 
     def _move(self, site):
-        for ref, constant, mass in self._links:
+        for ref, field in self._links:
             plate = ref()
             if plate is None:
                 continue
-            if constant is None:
+            if field is None:
                 raise ValueError(f"{type(self).__name__}: a Dirac defect cannot move once a plate "
                                  "is built with it (its source is assembled at the site); give it "
                                  "a core_radius, or build a new plate")
-            xy = plate.site(site)
-            old = constant.value.copy()
-            constant.value[:] = xy[:2]
+            xy = plate.site(site)[:2]
+            mine = [k for k, d in enumerate(field.defects) if d is self]
+            old = field.sites[mine[0]].copy()
+            for k in mine:
+                field.move(k, xy)
             try:
-                self._check_mesh(plate, xy, mass, stacklevel=4)  # the caller's assignment
+                _check_cores(plate, field, mine, stacklevel=4)  # the caller's assignment
             except ValueError:
-                constant.value[:] = old
+                for k in mine:
+                    field.move(k, old)
                 raise
 
-    def _core(self, plate):
-        """(kernel, measure) on this plate; records the site Constant so that it can move."""
-        xy = plate.site(self.site)
-        site = fem.Constant(plate.mesh, np.asarray(xy[:2], dtype=PETSc.ScalarType))
-        rc = plate.constant(self.core_radius)
-        g = core_kernel(plate.x, site, rc)
-        # the plate's source measure (one subdomain_data per integral type), finer quadrature
-        dxc = plate.dx().reconstruct(metadata={
-            "quadrature_degree": 2 * plate.degree + CORE_QUADRATURE_EXTRA})
-        mass = fem.form(g * dxc)
-        self._check_mesh(plate, xy, mass, stacklevel=6)  # the caller's FvKPlate(...)
-        self._link(plate, site, mass)
-        return g, dxc
-
-    def _check_mesh(self, plate, xy, mass_form, stacklevel=2):
-        """Refuse a mesh that cannot resolve the core, or a core cut by the boundary
-        (collective; the kernel's site must already be at ``xy``)."""
-        rc = self.core_radius
-        owner = f"{type(self).__name__} at ({xy[0]:.6g}, {xy[1]:.6g})"
-        h_near = core_resolution(plate, xy, rc)
-        if h_near > rc:
-            raise ValueError(
-                f"{owner}: core_radius = {rc:g} is smaller than the cells "
-                f"near the site (diameter {h_near:.3g}); refine there to <= r_c / "
-                f"{CORE_CELLS_PER_RADIUS:g} (make the site a named point of the geometry and "
-                f"refine = {{name: ({rc / CORE_CELLS_PER_RADIUS:.3g}, "
-                f"{CORE_REFINE_EXTENT * rc:.3g})}}, see defects.core_refinement) or take a "
-                "larger core_radius")
-        if h_near > 2.0 * rc / CORE_CELLS_PER_RADIUS and plate.comm.rank == 0:
-            warnings.warn(f"{owner}: cells of diameter {h_near:.3g} near a "
-                          f"core of radius {rc:g}; energies are accurate from about r_c / "
-                          f"{CORE_CELLS_PER_RADIUS:g}", stacklevel=stacklevel)
-        mass = plate.comm.allreduce(fem.assemble_scalar(mass_form), op=MPI.SUM)
-        if abs(mass - 1.0) > CORE_MASS_TOL:
-            raise ValueError(
-                f"{owner}: only {mass:.4f} of the core's charge lies in the "
-                f"plate (core_radius = {rc:g}); the core is cut by the boundary (keep the site "
-                f"at least {CORE_REFINE_EXTENT:g} r_c inside) or under-resolved")
-        gap = float(np.min(point_segment_distances(xy[:2], plate.boundary_chords()[0])))
-        if gap < FORCE_CLEARANCE * rc and plate.comm.rank == 0:
-            warnings.warn(f"{owner}: {gap:.4g} from the boundary, less than {FORCE_CLEARANCE:g} "
-                          f"r_c = {FORCE_CLEARANCE * rc:.4g}: its configurational force "
-                          f"(defect_forces) needs an annulus outside {CORE_FORCE_EXCLUSION:g} r_c "
-                          "and a few cells more inside the plate, and may not be computed here",
-                          stacklevel=stacklevel)
+    def energy(self, plate):
+        """The plate's cores' one term (:func:`plate_cores`) for the first cored defect of the
+        plate, None for the others (and for a Dirac)."""
+        if self.core_radius is None:
+            return None
+        field = plate_cores(plate)
+        return field.energy(plate) if field.defects[0] is self else None
 
 
 @dataclass(eq=True)
@@ -309,7 +330,7 @@ class WedgeDisclination(_CoredPoint):
     with the Gaussian core :func:`core_kernel` (``int g = 1``: the same total charge).
 
     ``site`` is a plain attribute: with a core, assigning it moves the defect in every plate
-    built with it (the site is a Constant of the forms: no recompilation); a Dirac defect
+    built with it (the plate's one core field is refilled: no recompilation); a Dirac defect
     cannot be moved after a plate is built (ValueError).
 
     Args:
@@ -341,11 +362,6 @@ class WedgeDisclination(_CoredPoint):
         self._link(plate, None)
         return [PointTerm("airy", plate.site(self.site), value=-self.angle)]
 
-    def energy(self, plate):
-        if self.core_radius is None:
-            return None
-        g, dxc = self._core(plate)
-        return -plate.strength * plate.constant(self.angle) * g * plate.airy * dxc
 
 
 class _AirySource(Defect):
@@ -417,13 +433,6 @@ class EdgeDislocation(_CoredPoint):
         b1, b2 = self.burgers
         return [PointTerm("airy", plate.site(self.site), gradient=(2.0 * b2, -2.0 * b1))]
 
-    def energy(self, plate):
-        if self.core_radius is None:
-            return None
-        g, dxc = self._core(plate)
-        b1, b2 = (plate.constant(c) for c in self.burgers)
-        dphi = ufl.grad(plate.airy)
-        return -plate.strength * 2.0 * g * (b1 * dphi[1] - b2 * dphi[0]) * dxc
 
 
 @dataclass(frozen=True)

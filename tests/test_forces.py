@@ -683,3 +683,42 @@ def test_pins_and_fold_lines_bound_the_annulus(comm):
                       pins=[(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)])
     with pytest.raises(ForceLimitError, match="the fold line 'fold'"):
         defect_forces(plate2.solve(snes_options=SNES), radii=(0.05, 0.21))
+
+
+# --- all defects in one assembly (issue 21) ---------------------------------------------------
+
+
+@pytest.mark.filterwarnings("ignore:defect force at")  # coarse annuli: only equality counts
+def test_forces_in_one_assembly_equal_the_per_defect_integrals(comm):
+    """defect_forces assembles the forces on all point defects at once (the cut-offs as one
+    quadrature field, a DG0 test function, the cells summed by owner): they equal the
+    per-defect annulus integrals (annulus_force) to round-off, 1e-11 of the largest (measured
+    1.6e-14), with a fixed source (its linear terms and the background subtracted), Dirac and
+    cored defects, and discs that overlap (two batches; each batch's discs share no cell)."""
+    from fvk_dolfinx.analysis.forces import batch_forces, batches
+
+    rc = 0.03
+    pts = {"a": (0.3, 0.1), "b": (-0.3, 0.2), "c": (0.0, -0.4), "d": (0.15, 0.35)}
+    defects = [EdgeDislocation("a", (B, 0.0), core_radius=rc),
+               WedgeDisclination("b", OM, core_radius=rc), EdgeDislocation("c", (0.0, B)),
+               EdgeDislocation("d", (-B, 0.5 * B)), StretchingGrowth(0.3)]
+    geo = disc(comm, radius=R, h=0.1, points=pts,
+               refine={k: (rc / 4, 2.5 * rc) for k in pts})
+    plate = FvKPlate(geo, Material(E, 1.0), defects, edges={"boundary": "clamped"},
+                     options_prefix="forces_batch_")
+    state = plate.solve(snes_options=SNES)
+    radii = {0: (0.12, 0.2), 1: (0.12, 0.25), 2: (0.1, 0.25), 3: (0.05, 0.1)}
+    found = defect_forces(state, radii=radii)
+    new = np.array([f["force"] for f in found])
+    ref = np.array([annulus_force(state, f["site"], *f["radii"]) for f in found])
+    sites = np.array([f["site"] for f in found])
+    groups = batches(sites, [f["radii"][1] for f in found], [0.05] * 4)
+    diff = np.abs(new - ref).max() / np.abs(ref).max()
+    say(comm, f"\n[forces batch] {len(groups)} batches, one assembly vs per defect: {diff:.1e}")
+    assert len(groups) == 2  # a-d overlap (0.2 + 0.1 > 0.27)
+    assert diff < 1e-11
+    again = batch_forces(state, [(f["site"], *f["radii"]) for f in found])
+    assert np.array_equal(again, new)  # refilled from scratch: the same bits
+    with pytest.raises(ValueError, match="0 < r1 < r2"):
+        batch_forces(state, [(sites[0], 0.2, 0.1)])
+    plate.destroy()

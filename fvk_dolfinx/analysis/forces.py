@@ -37,6 +37,10 @@ import warnings
 import weakref
 from collections.abc import Sequence
 
+from mpi4py import MPI
+
+import basix.ufl
+import dolfinx
 import numpy as np
 import ufl
 from dolfinx import fem
@@ -68,6 +72,8 @@ __all__ = [
     "ForceLimitError",
     "annulus_force",
     "background_state",
+    "batch_forces",
+    "cutoff_values",
     "default_radii",
     "defect_forces",
     "distance_to_boundary",
@@ -282,6 +288,166 @@ class _ForceForms:
 _FORMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
+class _BatchForms:
+    """The force on many point defects in one assembly (issue 21): the cut-off of every
+    defect's annulus, ``(q, q_,x, q_,y, q_,xx, q_,xy, q_,yy)``, is one field ``C`` in the
+    quadrature space of the force integrals (its values are those of :func:`_cutoff` at the
+    quadrature points, to round-off), the forms are tested with a DG0 vector function (the
+    integral over each cell), and each cell belongs to the defect whose disc ``r < r2`` it
+    meets: the discs of one batch share no cell, and the cells' integrals are summed by owner
+    (numpy, one MPI reduction). The same integrands as :class:`_ForceForms`."""
+
+    def __init__(self, plate):
+        msh = plate.mesh
+        qdeg = QUADRATURE_EXTRA + 2 * plate.degree
+        cell = msh.basix_cell()
+        self.cutoff = fem.Function(fem.functionspace(
+            msh, basix.ufl.quadrature_element(cell, value_shape=(6,), degree=qdeg)))
+        c = self.cutoff
+        q, grad_q = c[0], ufl.as_vector([c[1], c[2]])
+        hess_q = ufl.as_matrix([[c[3], c[4]], [c[4], c[5]]])
+        V0 = fem.functionspace(msh, ("DG", 0, (2,)))
+        v0 = ufl.TestFunction(V0)
+        w, phi = plate.deflection, plate.airy
+        w0, psi = _fixed_fields(plate)
+        vec = (-energy_momentum_integrand(w, phi, plate.D, plate.E, plate.nu, grad_q, hess_q,
+                                          w0=w0, psi=psi)
+               + fixed_field_integrand(w, phi, q, w0=w0, psi=psi))
+        dx = plate.dx().reconstruct(metadata={"quadrature_degree": qdeg})
+        integrals = list((ufl.dot(vec, v0) * dx).integrals())
+        v = w if w0 is None else w - w0
+        found = _foundation_forms(plate, q, grad_q, qdeg)
+        for k in range(2):
+            moved = ufl.as_vector([q * ufl.grad(v)[k], q * ufl.grad(phi)[k]])
+            extra = _linear_source_integrals(plate, moved, qdeg)
+            extra += list(found[k].integrals()) if found is not None else []
+            integrals += [ig.reconstruct(integrand=ig.integrand() * v0[k]) for ig in extra]
+        self.form = fem.form(ufl.Form(integrals))
+        tdim = msh.topology.dim
+        imap = msh.topology.index_map(tdim)
+        n_local = imap.size_local + imap.num_ghosts
+        cells = np.arange(n_local, dtype=np.int32)
+        points, _ = basix.make_quadrature(cell, qdeg)
+        xq = fem.Expression(ufl.SpatialCoordinate(msh), points).eval(msh, cells)
+        self.xq = np.asarray(xq).reshape(n_local, len(points), -1)[:, :, :2]
+        self.dofs = self.cutoff.function_space.dofmap.list.reshape(n_local, len(points))
+        self.mid = dolfinx.mesh.compute_midpoints(msh, tdim, cells)[:, :2]
+        self.diam = msh.h(tdim, cells)
+        self.n_owned = imap.size_local
+        self.cell_dof = V0.dofmap.list[:self.n_owned, 0]  # DG0: one (blocked) dof per cell
+        self.comm = plate.comm
+        self.plate = weakref.proxy(plate)
+
+    def discs(self, annuli) -> tuple[list[np.ndarray], np.ndarray]:
+        """The local cells with a quadrature point in each disc ``r < r2``, and the largest
+        of their diameters (global, one reduction)."""
+        out, reach = [], []
+        for site, _, r2 in annuli:
+            near = np.flatnonzero(np.hypot(*(self.mid - site).T) < r2 + self.diam)
+            r = np.hypot(*(self.xq[near] - site).transpose(2, 0, 1))
+            cells = near[(r < r2).any(axis=1)].astype(np.int32)
+            out.append(cells)
+            reach.append(float(self.diam[cells].max()) if len(cells) else 0.0)
+        local = np.array(reach, dtype=float)
+        h = np.empty_like(local)
+        self.comm.Allreduce(local, h, op=MPI.MAX)
+        return out, h
+
+    def fill(self, annuli, cells) -> np.ndarray:
+        """The cut-off field of these (disjoint) annuli; the owner of every local cell."""
+        values = self.cutoff.x.array.reshape(-1, 6)
+        values[:] = 0.0
+        owner = np.full(len(self.mid), -1, dtype=np.int64)
+        for j, ((site, r1, r2), own) in enumerate(zip(annuli, cells, strict=True)):
+            values[self.dofs[own]] = cutoff_values(self.xq[own], site, r1, r2)
+            owner[own] = j
+        return owner
+
+    def assemble(self, state, lam) -> np.ndarray:
+        """The cells' integrals (n_owned, 2) at the state."""
+        self.plate.set_state(state.u.x.petsc_vec, lam)
+        b = fem.assemble_vector(self.form)
+        return b.array.reshape(-1, 2)[self.cell_dof]
+
+
+def cutoff_values(x, site, r1: float, r2: float) -> np.ndarray:
+    """:func:`_cutoff`'s ``(q, q_,x, q_,y, q_,xx, q_,xy, q_,yy)`` at points ``x`` (..., 2)."""
+    d = x - np.asarray(site, dtype=float)[:2]
+    r = np.hypot(d[..., 0], d[..., 1])
+    width = r2 - r1
+    s = (r - r1) / width
+    out = np.zeros(x.shape[:-1] + (6,))
+    out[..., 0] = np.where(s < 0.0, 1.0, 0.0)
+    m = (s >= 0.0) & (s <= 1.0)
+    t, e = s[m], d[m] / r[m][:, None]
+    smooth = 35.0 * t**4 - 84.0 * t**5 + 70.0 * t**6 - 20.0 * t**7
+    d1 = 140.0 * t**3 - 420.0 * t**4 + 420.0 * t**5 - 140.0 * t**6
+    d2 = 420.0 * t**2 - 1680.0 * t**3 + 2100.0 * t**4 - 840.0 * t**5
+    a, c = -d2 / width**2, -d1 / (width * r[m])  # Hess q = a e e + c (I - e e)
+    out[m, 0] = 1.0 - smooth
+    out[m, 1:3] = (-d1 / width)[:, None] * e
+    out[m, 3] = a * e[:, 0] ** 2 + c * (1.0 - e[:, 0] ** 2)
+    out[m, 4] = (a - c) * e[:, 0] * e[:, 1]
+    out[m, 5] = a * e[:, 1] ** 2 + c * (1.0 - e[:, 1] ** 2)
+    return out
+
+
+def batches(sites, radii, reach) -> list[list[int]]:
+    """Groups of annuli whose discs share no cell (greedy, the same on every rank): discs
+    ``r < r2`` farther apart than the larger cells they meet."""
+    out: list[list[int]] = []
+    for i in range(len(sites)):
+        for group in out:
+            if all(np.hypot(*(sites[i] - sites[j])) > radii[i] + radii[j]
+                   + max(reach[i], reach[j]) for j in group):
+                group.append(i)
+                break
+        else:
+            out.append([i])
+    return out
+
+
+def batch_forces(state, annuli, background=None) -> np.ndarray:
+    """``F = -dPi/dx_o`` on the point defects inside each annulus ``(site, r1, r2)``, the
+    fixed sources fixed (:func:`annulus_force` for each, in one assembly per batch of
+    annuli that share no cell; collective). Returns (N, 2), the same on every rank."""
+    plate = state.plate
+    _check_plate(plate)
+    annuli = [(np.asarray(o, dtype=float).ravel()[:2], float(r1), float(r2))
+              for o, r1, r2 in annuli]
+    for _, r1, r2 in annuli:
+        if not (0 < r1 < r2 and math.isfinite(r2)):
+            raise ValueError(f"annulus radii r1 = {r1!r}, r2 = {r2!r} are not allowed; "
+                             "0 < r1 < r2 is required")
+    if not annuli:
+        return np.zeros((0, 2))
+    if plate not in _BATCH:
+        _BATCH[plate] = _BatchForms(plate)
+    bf = _BATCH[plate]
+    bg = _background(state, background)
+    cells, reach = bf.discs(annuli)
+    sites = np.array([a[0] for a in annuli]).reshape(-1, 2)
+    out = np.zeros((len(annuli), 2))
+    for group in batches(sites, [a[2] for a in annuli], reach):
+        owner = bf.fill([annuli[i] for i in group], [cells[i] for i in group])
+        per_cell = bf.assemble(state, state.lam)
+        if bg is not None:
+            per_cell = per_cell - bf.assemble(bg, state.lam)
+        mine = owner[:bf.n_owned]
+        keep = mine >= 0
+        local = np.zeros((len(group), 2))  # (bincount of nothing is an int array)
+        for k in range(2):
+            local[:, k] = np.bincount(mine[keep], weights=per_cell[keep, k],
+                                      minlength=len(group))
+        total = np.empty_like(local)
+        bf.comm.Allreduce(local, total, op=MPI.SUM)
+        out[group] = total
+    return out
+
+
+_BATCH: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def _forms(plate) -> _ForceForms:
     if plate not in _FORMS:
         _FORMS[plate] = _ForceForms(plate)
@@ -486,14 +652,19 @@ def defect_forces(state, radii: dict | tuple[float, float] | None = None,
     else:
         entries = [(i, None, np.asarray(s, dtype=float).ravel()[:2]) for i, s in enumerate(sites)]
     all_sites = [(s, _core(d), i) for i, d, s in entries]
-    out = []
+    chosen = []
     for k, (index, defect, site) in enumerate(entries):
         if indices is not None and index not in indices:
             continue
         others = all_sites[:k] + all_sites[k + 1:]
-        a = _annulus(plate, radii, index, site, others, _core(defect))
-        F = (annulus_force(state, site, a.r1, a.r2, background) if sites is None
-             else _site_force(state, site, a.r1, a.r2))
+        chosen.append((index, defect, site, _annulus(plate, radii, index, site, others,
+                                                     _core(defect))))
+    if sites is None:  # all point defects in one assembly (per batch of disjoint discs)
+        forces = batch_forces(state, [(s, a.r1, a.r2) for _, _, s, a in chosen], background)
+    else:
+        forces = [_site_force(state, s, a.r1, a.r2) for _, _, s, a in chosen]
+    out = []
+    for (index, defect, site, a), F in zip(chosen, forces, strict=True):
         if a.cells_across < MIN_CELLS_ACROSS:
             warnings.warn(f"defect force at {tuple(float(c) for c in site)}: the annulus "
                           f"({a.r1:.3g}, {a.r2:.3g}) is only {a.cells_across:.1f} cells wide; "
