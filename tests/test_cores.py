@@ -430,7 +430,7 @@ def test_core_field_equals_the_kernel_terms(comm):
     are sampled at the same points; beyond CORE_TRUNCATION r_c they are below 2e-16 of their
     peak); the field is one form term, whatever N."""
     import ufl
-    from dolfinx import fem
+    from dolfinx import fem, la
 
     from fvk_dolfinx.defects import CORE_QUADRATURE_EXTRA, plate_cores
 
@@ -446,14 +446,15 @@ def test_core_field_equals_the_kernel_terms(comm):
         if isinstance(d, WedgeDisclination):
             old += -plate.strength * d.angle * g * plate.airy * dxc
         else:
-            old += -plate.strength * 2.0 * g * (d.burgers[0] * dphi[1] - d.burgers[1] * dphi[0]) * dxc
+            b1, b2 = d.burgers
+            old += -plate.strength * 2.0 * g * (b1 * dphi[1] - b2 * dphi[0]) * dxc
     new = plate_cores(plate).energy(plate)
     values = [comm.allreduce(fem.assemble_scalar(fem.form(f)), op=MPI.SUM) for f in (old, new)]
     v = ufl.TestFunction(plate.W)
     vectors = []
     for f in (old, new):
         b = fem.assemble_vector(fem.form(ufl.derivative(f, plate.evaluation_point, v)))
-        b.scatter_reverse(__import__("dolfinx").la.InsertMode.add)
+        b.scatter_reverse(la.InsertMode.add)
         vectors.append(b.array[:b.index_map.size_local * b.block_size])
     scale = comm.allreduce(float(np.abs(vectors[0]).max()), op=MPI.MAX)
     diff = comm.allreduce(float(np.abs(vectors[0] - vectors[1]).max()), op=MPI.MAX)
