@@ -110,6 +110,7 @@ def main(argv=None):
     p.add_argument("--min-distance", type=float, default=0.12)
     args = p.parse_args(argv)
     comm = MPI.COMM_WORLD
+    say = rank0_print(comm)
     rc = args.core_radius
     margin = 6 * rc
     # warm the form cache (the forms do not depend on N, nor on the mesh)
@@ -117,25 +118,28 @@ def main(argv=None):
     # (annulus.choose_annulus) may find none between close cores on the graded mesh
     radii = (4 * rc, 0.45 * min(args.min_distance, 2 * margin))
     run_pair(comm, sites(2, 0, 0.5, 0.3), rc, args.h, 0, radii)
-    rows = [run_pair(comm, sites(n, args.seed, args.min_distance, margin), rc, args.h, args.seed,
-                     radii) for n in args.counts]
-    load = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-    rank0_print(f"r_c = {rc}, h = {args.h}, P2, {comm.size} rank(s); uptime: {load}\n")
-    rank0_print("| N | cells | Dirac set-up s | Dirac solve s | Dirac forces s | cored set-up s "
+    say("warm-up done")
+    rows = []
+    say(f"r_c = {rc}, h = {args.h}, P2, {comm.size} rank(s)\n")
+    say("| N | cells | Dirac set-up s | Dirac solve s | Dirac forces s | cored set-up s "
                 "| cored solve s | cored forces s | move all s | cored/Dirac (set-up+solve) "
-                "| forces/solve | verdict |")
-    rank0_print("|---" * 12 + "|")
-    for r in rows:
+                "| forces/solve | verdict | uptime |")
+    say("|---" * 13 + "|")
+    for n in args.counts:
+        r = run_pair(comm, sites(n, args.seed, args.min_distance, margin), rc, args.h, args.seed,
+                     radii)
+        rows.append(r)
+        load = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
         ratio = (r["cored_setup"] + r["cored_solve"]) / (r["dirac_setup"] + r["dirac_solve"])
         fr = r["cored_forces"] / r["cored_solve"]
         verdict = ("pass" if ratio <= 2.0 else "FAIL 2x") + (", pass" if fr <= 1.0
                                                               else ", FAIL forces")
-        rank0_print(f"| {r['N']} | {r['cells']} | {r['dirac_setup']:.2f} | "
+        say(f"| {r['N']} | {r['cells']} | {r['dirac_setup']:.2f} | "
                     f"{r['dirac_solve']:.2f} | {r['dirac_forces']:.2f} | "
                     f"{r['cored_setup']:.2f} | {r['cored_solve']:.2f} | "
                     f"{r['cored_forces']:.2f} | {r['move']:.2f} | {ratio:.2f} | {fr:.2f} | "
-                    f"{verdict} |")
-    rank0_print("\nstretching energies (Dirac, cored) and the largest force: " + "; ".join(
+                    f"{verdict} | {load.split('load average:')[-1].strip()} |")
+    say("\nstretching energies (Dirac, cored) and the largest force: " + "; ".join(
         f"N={r['N']}: {r['dirac_stretching']:.4e}, {r['cored_stretching']:.4e}, "
         f"{r['cored_max_force']:.3e}" for r in rows))
 

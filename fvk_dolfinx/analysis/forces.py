@@ -614,7 +614,9 @@ def defect_forces(state, radii: dict | tuple[float, float] | None = None,
     disclination and plastic densities, a reference shape w0, screw dislocations and twist
     disclinations (through psi), fold lines (kept outside the annulus' disc), pins, a Winkler
     foundation and its substrate shape (over the whole plate); the sources fixed in space
-    stay where they are as the defect moves.
+    stay where they are as the defect moves. The forces on all point defects are assembled
+    at once (:func:`batch_forces`: the cut-offs as one field, one assembly per batch of discs
+    that share no cell; equal to the per-defect :func:`annulus_force` to round-off).
 
     Args:
         state: an equilibrium :class:`~fvk_dolfinx.state.FvKState`, flat or buckled.
