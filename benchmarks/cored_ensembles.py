@@ -94,7 +94,7 @@ def run_pair(comm, xy, rc, h, seed, radii) -> dict:
         if kind == "cored":
             shift = np.array([1e-3, 0.0])
 
-            def move(ds=defects):
+            def move(ds=defects, shift=shift):
                 for d, p in zip(ds, xy, strict=True):
                     d.site = tuple(p + shift)
             _, row["move"] = timed(move)

@@ -291,24 +291,24 @@ class _CoredPoint(Defect):
         self._links.append((weakref.ref(plate), field))
 
     def _move(self, site):
-        for ref, field in self._links:
+        for ref, core in self._links:
             plate = ref()
             if plate is None:
                 continue
-            if field is None:
+            if core is None:
                 raise ValueError(f"{type(self).__name__}: a Dirac defect cannot move once a plate "
                                  "is built with it (its source is assembled at the site); give it "
                                  "a core_radius, or build a new plate")
             xy = plate.site(site)[:2]
-            mine = [k for k, d in enumerate(field.defects) if d is self]
-            old = field.sites[mine[0]].copy()
+            mine = [k for k, d in enumerate(core.defects) if d is self]
+            old = core.sites[mine[0]].copy()
             for k in mine:
-                field.move(k, xy)
+                core.move(k, xy)
             try:
-                _check_cores(plate, field, mine, stacklevel=4)  # the caller's assignment
+                _check_cores(plate, core, mine, stacklevel=4)  # the caller's assignment
             except ValueError:
                 for k in mine:
-                    field.move(k, old)
+                    core.move(k, old)
                 raise
 
     def energy(self, plate):

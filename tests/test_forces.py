@@ -108,6 +108,7 @@ def pair_force_disc(xa, beta_a, xb, beta_b, step=1e-4):
     return image_force(xa, beta_a) + 2 * hess @ perp(beta_a)
 
 
+@pytest.mark.no_mpi
 def test_closed_forms_are_derivatives_of_the_energy():
     """The closed-form forces are -grad of their energies (forces.md §5, §6), and the pair force
     in the disc tends to the infinite-sheet one as the pair shrinks."""

@@ -357,7 +357,7 @@ class _Run:
                 self.defects[i] = dataclasses.replace(self.defects[i], site=site)
                 continue
             try:
-                self.defects[i].site = site  # moves the core's Constant in the plate's forms
+                self.defects[i].site = site  # refills the plate's core field (no new forms)
             except ValueError as e:
                 for k in done:
                     self.defects[k].site = before[k]
