@@ -12,43 +12,16 @@ import pathlib
 from mpi4py import MPI
 
 import pytest
+from test_dynamics import DYNAMICS_CASE
 
 from fvk_dolfinx.__main__ import EXIT_BAD_INPUT, EXIT_OK, EXIT_OUTPUT, main
 
+
 # The glide dipole of tests/test_dynamics.py (b = 0.01, r0 = 0.3 in the clamped unit disc) as a
-# case file; it annihilates after 4 accepted steps, the first run stops after {steps}.
-CASE = """
-[geometry]
-builder = "disc"
-radius = 1.0
-h = 0.15
-curves = {{ track = {{ segment = [[-0.2, 0.0], [0.2, 0.0]] }} }}
-refine = {{ track = [0.025, 0.2] }}
+# case file; it annihilates after 4 accepted steps, the first run stops after `steps`.
+def case(steps: int) -> str:
+    return DYNAMICS_CASE.replace("field_times = [200.0]", f"max_steps = {steps}")
 
-[material]
-E = 1.0
-D = 1.0
-
-[[ensembles]]
-type = "dipole"
-centre = [0.0, 0.0]
-separation = 0.3
-burgers = [0.01, 0.0]
-name = "pair"
-
-[supports]
-edges = {{ boundary = "clamped" }}
-
-[dynamics]
-t_end = 2000.0
-tol = 4e-3
-capture_radius = 0.14
-max_steps = {steps}
-
-[output]
-fields = false
-pictures = false
-"""
 
 PLAIN = """
 [geometry]
@@ -94,8 +67,8 @@ def test_resume_a_dynamics_run(mpi_tmp_path, capsys):
     Then the refusals: resume into an empty folder names the missing checkpoint and state file
     (exit 5), resume of a case with neither [dynamics] nor [continuation] is a bad command
     (exit 2)."""
-    full = write(mpi_tmp_path / "full", "dyn.toml", CASE.format(steps=500))
-    short = write(mpi_tmp_path / "short", "dyn.toml", CASE.format(steps=2))
+    full = write(mpi_tmp_path / "full", "dyn.toml", case(500))
+    short = write(mpi_tmp_path / "short", "dyn.toml", case(2))
     a, b, c = mpi_tmp_path / "a", mpi_tmp_path / "b", mpi_tmp_path / "c"
     assert main(["run", str(full), "-q", "-o", str(a)]) == EXIT_OK
     assert main(["run", str(short), "-q", "-o", str(b)]) == EXIT_OK
@@ -140,7 +113,7 @@ def test_resume_a_dynamics_run(mpi_tmp_path, capsys):
 
 def test_resume_without_the_state_file(mpi_tmp_path, capsys):
     """A checkpoint whose state file was removed: resume names the state file only."""
-    full = write(mpi_tmp_path / "full", "dyn.toml", CASE.format(steps=500))
+    full = write(mpi_tmp_path / "full", "dyn.toml", case(500))
     out = mpi_tmp_path / "out"
     write(out, "dyn_dynamics_checkpoint.json", "{}")
     assert main(["resume", str(full), "-q", "-o", str(out)]) == EXIT_OUTPUT
