@@ -12,6 +12,7 @@ import pathlib
 from mpi4py import MPI
 
 import pytest
+from test_cli import write
 from test_dynamics import DYNAMICS_CASE
 
 from fvk_dolfinx.__main__ import EXIT_BAD_INPUT, EXIT_OK, EXIT_OUTPUT, main
@@ -36,15 +37,6 @@ D = 1.0
 [supports]
 edges = { boundary = "clamped" }
 """
-
-
-def write(folder: pathlib.Path, name: str, text: str) -> pathlib.Path:
-    path = folder / name
-    if MPI.COMM_WORLD.rank == 0:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
-    MPI.COMM_WORLD.barrier()
-    return path
 
 
 def rows(folder: pathlib.Path) -> list[dict]:
