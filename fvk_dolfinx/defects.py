@@ -363,7 +363,6 @@ class WedgeDisclination(_CoredPoint):
         return [PointTerm("airy", plate.site(self.site), value=-self.angle)]
 
 
-
 class _AirySource(Defect):
     """A source of the compatibility equation, ``-int f Phi`` over a region or the plate, with
     ``f`` the value of the dataclass field named by ``FIELD``."""
@@ -432,7 +431,6 @@ class EdgeDislocation(_CoredPoint):
         self._link(plate, None)
         b1, b2 = self.burgers
         return [PointTerm("airy", plate.site(self.site), gradient=(2.0 * b2, -2.0 * b1))]
-
 
 
 @dataclass(frozen=True)
