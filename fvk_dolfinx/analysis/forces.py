@@ -73,7 +73,6 @@ __all__ = [
     "annulus_force",
     "background_state",
     "batch_forces",
-    "cutoff_values",
     "default_radii",
     "defect_forces",
     "distance_to_boundary",
@@ -291,11 +290,12 @@ _FORMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 class _BatchForms:
     """The force on many point defects in one assembly (issue 21): the cut-off of every
     defect's annulus, ``(q, q_,x, q_,y, q_,xx, q_,xy, q_,yy)``, is one field ``C`` in the
-    quadrature space of the force integrals (its values are those of :func:`_cutoff` at the
-    quadrature points, to round-off), the forms are tested with a DG0 vector function (the
-    integral over each cell), and each cell belongs to the defect whose disc ``r < r2`` it
-    meets: the discs of one batch share no cell, and the cells' integrals are summed by owner
-    (numpy, one MPI reduction). The same integrands as :class:`_ForceForms`."""
+    quadrature space of the force integrals (its values are :func:`_cutoff` itself,
+    evaluated at the quadrature points of the cells of each disc), the forms are tested with a
+    DG0 vector function (the integral over each cell), and each cell belongs to the defect
+    whose disc ``r < r2`` it meets: the discs of one batch share no cell, and the cells'
+    integrals are summed by owner (numpy, one MPI reduction). The same integrands as
+    :class:`_ForceForms`."""
 
     def __init__(self, plate):
         msh = plate.mesh
@@ -328,6 +328,13 @@ class _BatchForms:
         n_local = imap.size_local + imap.num_ghosts
         cells = np.arange(n_local, dtype=np.int32)
         points, _ = basix.make_quadrature(cell, qdeg)
+        # one annulus's cut-off, its centre and radii Constants: one compiled expression
+        self.centre = fem.Constant(msh, np.zeros(2))
+        self.radii = fem.Constant(msh, np.array([0.5, 1.0]))
+        q1, g1, h1 = _cutoff(ufl.SpatialCoordinate(msh), self.centre, self.radii[0],
+                             self.radii[1])
+        self.values = fem.Expression(
+            ufl.as_vector([q1, g1[0], g1[1], h1[0, 0], h1[0, 1], h1[1, 1]]), points)
         xq = fem.Expression(ufl.SpatialCoordinate(msh), points).eval(msh, cells)
         self.xq = np.asarray(xq).reshape(n_local, len(points), -1)[:, :, :2]
         self.dofs = self.cutoff.function_space.dofmap.list.reshape(n_local, len(points))
@@ -359,7 +366,11 @@ class _BatchForms:
         values[:] = 0.0
         owner = np.full(len(self.mid), -1, dtype=np.int64)
         for j, ((site, r1, r2), own) in enumerate(zip(annuli, cells, strict=True)):
-            values[self.dofs[own]] = cutoff_values(self.xq[own], site, r1, r2)
+            if len(own):
+                self.centre.value[:] = site
+                self.radii.value[:] = (r1, r2)
+                values[self.dofs[own]] = np.asarray(
+                    self.values.eval(self.plate.mesh, own)).reshape(len(own), -1, 6)
             owner[own] = j
         return owner
 
@@ -368,28 +379,6 @@ class _BatchForms:
         self.plate.set_state(state.u.x.petsc_vec, lam)
         b = fem.assemble_vector(self.form)
         return b.array.reshape(-1, 2)[self.cell_dof]
-
-
-def cutoff_values(x, site, r1: float, r2: float) -> np.ndarray:
-    """:func:`_cutoff`'s ``(q, q_,x, q_,y, q_,xx, q_,xy, q_,yy)`` at points ``x`` (..., 2)."""
-    d = x - np.asarray(site, dtype=float)[:2]
-    r = np.hypot(d[..., 0], d[..., 1])
-    width = r2 - r1
-    s = (r - r1) / width
-    out = np.zeros(x.shape[:-1] + (6,))
-    out[..., 0] = np.where(s < 0.0, 1.0, 0.0)
-    m = (s >= 0.0) & (s <= 1.0)
-    t, e = s[m], d[m] / r[m][:, None]
-    smooth = 35.0 * t**4 - 84.0 * t**5 + 70.0 * t**6 - 20.0 * t**7
-    d1 = 140.0 * t**3 - 420.0 * t**4 + 420.0 * t**5 - 140.0 * t**6
-    d2 = 420.0 * t**2 - 1680.0 * t**3 + 2100.0 * t**4 - 840.0 * t**5
-    a, c = -d2 / width**2, -d1 / (width * r[m])  # Hess q = a e e + c (I - e e)
-    out[m, 0] = 1.0 - smooth
-    out[m, 1:3] = (-d1 / width)[:, None] * e
-    out[m, 3] = a * e[:, 0] ** 2 + c * (1.0 - e[:, 0] ** 2)
-    out[m, 4] = (a - c) * e[:, 0] * e[:, 1]
-    out[m, 5] = a * e[:, 1] ** 2 + c * (1.0 - e[:, 1] ** 2)
-    return out
 
 
 def batches(sites, radii, reach) -> list[list[int]]:
