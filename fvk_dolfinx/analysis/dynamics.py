@@ -45,7 +45,8 @@ from fvk_dolfinx.solvers.newton import NewtonError
 from fvk_dolfinx.supports import edge_facets
 from fvk_dolfinx.utils import facet_segments, point_segment_distances
 
-__all__ = ["GAP_FRACTION", "MAX_REJECTIONS", "Mobility", "evolve_defects", "opposite"]
+__all__ = ["GAP_FRACTION", "MAX_REJECTIONS", "Mobility", "checkpoint_files", "evolve_defects",
+           "opposite"]
 
 # The largest displacement of a defect in one step, as a fraction of its gap to the nearest
 # other defect, pin or edge (a pair closes by at most half its gap per step).
@@ -230,6 +231,12 @@ def evolve_defects(factory: Callable, defects: Sequence, t_end: float, *,
     run.dt = dt if run.dt is None else run.dt
     run.loop(float(t_end), int(max_steps))
     return run.traj
+
+
+
+def checkpoint_files(output: pathlib.Path, name: str) -> tuple[pathlib.Path, pathlib.Path]:
+    """The checkpoint of the run ``name`` in the folder ``output``: its JSON and its state."""
+    return output / f"{name}_checkpoint.json", output / f"{name}_state.npz"
 
 
 class _Run:
@@ -592,11 +599,10 @@ class _Run:
                 write_fields(state, self.output / f"{self.stem}_t{k}")
                 self.fields_done.append(k)
         self.traj.write_csv(comm, self.output / f"{self.stem}_trajectory.csv")
-        state_file = f"{self.stem}_state.npz"
-        plate.write_state(state.u.x.petsc_vec, state.lam, str(self.output / state_file))
+        checkpoint, state_file = checkpoint_files(self.output, self.stem)
+        plate.write_state(state.u.x.petsc_vec, state.lam, str(state_file))
         write_json(comm, checkpoint_data(self.traj, self.t, self.dt, sites, self.fields_done,
-                                         state_file),
-                   self.output / f"{self.stem}_checkpoint.json")
+                                         state_file.name), checkpoint)
 
     def finish(self) -> None:
         self.traj.state = self.state
@@ -614,7 +620,7 @@ class _Run:
         if self.output is None:
             raise ValueError("evolve_defects: resume needs the output folder of the run")
         plate = self.factory(self.defects)
-        data = read_checkpoint(plate.comm, self.output / f"{self.stem}_checkpoint.json")
+        data = read_checkpoint(plate.comm, checkpoint_files(self.output, self.stem)[0])
         if data["names"] != self.traj.names:
             raise ValueError(f"evolve_defects: the checkpoint's defects {data['names']} are "
                              f"not those given {self.traj.names}; resume with the run's "

@@ -26,7 +26,7 @@ from typing import Any
 from fvk_dolfinx.analysis.dynamics import Mobility, evolve_defects
 from fvk_dolfinx.cases.schema import Checker, type_name
 
-__all__ = ["DYNAMICS_KEYS", "check_dynamics", "run_dynamics"]
+__all__ = ["DYNAMICS_KEYS", "check_dynamics", "dynamics_name", "run_dynamics"]
 
 DYNAMICS_KEYS = ("t_end", "glide", "climb", "disclination", "tol", "capture_radius",
                  "exit_distance", "stop_distance", "dt", "dt_max", "max_steps", "field_times",
@@ -69,6 +69,12 @@ def check_dynamics(ck: Checker, data: Any, continuation: bool) -> dict | None:
     return out
 
 
+
+def dynamics_name(case) -> str:
+    """The stem of a case's [dynamics] files in its output folder."""
+    return f"{case.name}_dynamics"
+
+
 def run_dynamics(case, factory, defects, out_dir, log, resume: bool = False
                  ) -> tuple[Any, dict]:
     """The case's ``[dynamics]`` run: (last state, the summary's ``dynamics`` entry); with
@@ -82,10 +88,10 @@ def run_dynamics(case, factory, defects, out_dir, log, resume: bool = False
         stop_distance=s["stop_distance"], dt=s["dt"],
         dt_max=s["dt_max"] if s["dt_max"] is not None else float("inf"),
         max_steps=s["max_steps"], field_times=s["field_times"], output=out_dir,
-        name=f"{case.name}_dynamics", stability=s["stability"], log=log, resume=resume)
+        name=dynamics_name(case), stability=s["stability"], log=log, resume=resume)
     summary = traj.summary()
     summary.pop("rows")
     summary["survivors"] = traj.rows[-1]["alive"] if traj.rows else 0
-    summary["files"] = [f"{case.name}_dynamics_trajectory.csv", f"{case.name}_dynamics.json",
-                        f"{case.name}_dynamics_paths.png"]
+    stem = dynamics_name(case)
+    summary["files"] = [f"{stem}_trajectory.csv", f"{stem}.json", f"{stem}_paths.png"]
     return traj.state, summary

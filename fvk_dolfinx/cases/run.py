@@ -18,11 +18,12 @@ from mpi4py import MPI
 
 from fvk_dolfinx import plotting
 from fvk_dolfinx.analysis.adaptivity import adapt
+from fvk_dolfinx.analysis.dynamics import checkpoint_files
 from fvk_dolfinx.analysis.forces import defect_forces
 from fvk_dolfinx.analysis.search import find_stable_state
 from fvk_dolfinx.analysis.summary import state_summary
 from fvk_dolfinx.cases.build import build_defects, build_geometry, build_plate
-from fvk_dolfinx.cases.dynamics_table import run_dynamics
+from fvk_dolfinx.cases.dynamics_table import dynamics_name, run_dynamics
 from fvk_dolfinx.cases.schema import CaseError
 from fvk_dolfinx.cases.validate import Case, load_case
 from fvk_dolfinx.continuation import Continuation, ContinuationError, Settings
@@ -190,8 +191,8 @@ def _prepare_folder(case: Case, comm: MPI.Comm, out_dir: pathlib.Path, log, over
     check_output_folder(comm, out_dir, case.name, overwrite=overwrite or resume)
     if resume:
         what = "path" if case.continuation is not None else "dynamics"
-        needed = [out_dir / f"{case.name}_path_checkpoint.json"] if what == "path" else [
-            out_dir / f"{case.name}_dynamics_{f}" for f in ("checkpoint.json", "state.npz")]
+        needed = ([out_dir / f"{case.name}_path_checkpoint.json"] if what == "path"
+                  else checkpoint_files(out_dir, dynamics_name(case)))
         missing = comm.bcast([str(f) for f in needed if not f.is_file()] if comm.rank == 0
                              else None, root=0)
         if missing:
