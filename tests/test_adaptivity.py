@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 from benchmarks.time_to_accuracy import (
+    DIPOLE_SITES,
     adaptive_dipole,
+    dipole_errors,
     dipole_geometry,
     dipole_plate,
     dipole_solve,
@@ -34,10 +36,12 @@ from fvk_dolfinx.cases import CaseError, load_case, run_case
 from fvk_dolfinx.geometry import (
     Circle,
     Segment,
+    SizeField,
     circle_projection,
     disc,
     rectangle,
     refine_geometry,
+    size_field,
 )
 from fvk_dolfinx.state import FvKState
 
@@ -193,6 +197,85 @@ def test_adaptive_loop_two_ranks_equal_serial(comm):
     for (n0, e0, t0), (n1, e1, t1) in zip(*runs):
         assert n0 == n1 and e0 == pytest.approx(e1, rel=1e-9) and t0 == t1
     assert runs[0][-1][0] > runs[0][0][0]
+
+
+def _remesh_dipole(c, tol):
+    """The dipole (P3, curved disc from h 0.2) remeshed to the predicted sizes until the
+    estimate is below tol: per step (unknowns, estimate, H1 error), and the last geometry."""
+    steps = adapt(dipole_geometry(c, 0.2, 2), lambda g: dipole_plate(g, 3), steps=4,
+                  solve=dipole_solve, kind="residual_h1", transfer=False, strategy="remesh",
+                  tol=tol, growth=8.0,
+                  mesher=lambda m: disc(c, h=0.2, points=DIPOLE_SITES, order=2, mesh_size=m))
+    rows = [(s.dofs, s.eta, dipole_errors(s.plate)["h1"]) for s in steps]
+    for s in steps:
+        s.plate.destroy()
+    return rows, steps[-1].geometry
+
+
+def test_remesh_loop_reaches_the_tolerance(comm):
+    """strategy "remesh" on the dipole (estimate target 1e-3): the predicted mesh reaches it in
+    at most 3 solves (measured 2: 1952 -> 6746 unknowns, estimate 5.72e-4 where 0.8e-3 was
+    aimed at), the H1 error of Phi is within the target (measured 7.42e-4: the estimate's
+    effectivity eta / error is 0.70-0.77 on these meshes), the remeshed Geometry has the names,
+    tags, defect vertices and curved boundary of a fresh mesh (area pi and length 2 pi to the
+    P2 boundary's error, ~1e-6 at these sizes; 1e-5 asserted), and 2 ranks build the same meshes
+    as one (the same unknowns, the estimates to 1e-8; the H1 errors to 1e-6: an error of 7e-4
+    relative carries the solve's round-off 1e-11 magnified 1/7e-4 times, measured 2.3e-8)."""
+    tol = 1e-3
+    runs = []
+    for c in (comm, MPI.COMM_SELF) if comm.size > 1 else (comm,):
+        rows, geo = _remesh_dipole(c, tol)
+        runs.append(rows)
+        assert len(rows) <= 3 and rows[-1][1] <= tol < rows[-2][1]
+        assert rows[-1][2] <= tol
+        assert rows[-1][0] > 2 * rows[0][0]
+        fresh = dipole_geometry(c, 0.2, 2)
+        assert (geo.regions, geo.edges, geo.curves) == (fresh.regions, fresh.edges, fresh.curves)
+        assert set(geo.points) == set(DIPOLE_SITES)
+        assert all(geo.vertex(n)[0] >= 0 for n in DIPOLE_SITES)
+        assert compat.coordinate_degree(geo.mesh) == 2
+        assert geo.area() == pytest.approx(math.pi, rel=1e-5)
+        assert geo.length("boundary") == pytest.approx(2 * math.pi, rel=1e-5)
+    say(comm, f"\n[remesh] {runs}")
+    for a, b in zip(runs[0], runs[-1], strict=True):
+        assert a[0] == b[0] and a[1] == pytest.approx(b[1], rel=1e-8)
+        assert a[2] == pytest.approx(b[2], rel=1e-6)
+
+
+def test_remesh_refusals(comm):
+    """Bad parameters of the remeshing path raise a ValueError naming them, on every rank."""
+    geo = disc(comm, h=0.5, points=DIPOLE_SITES)
+
+    def run(**kw):
+        adapt(geo, lambda g: dipole_plate(g, 2), **kw)
+
+    mesher = lambda m: disc(comm, h=0.5, mesh_size=m)  # noqa: E731
+    for kw, message in (({"strategy": "bisect"}, "strategy 'bisect' is not known"),
+                        ({"strategy": "remesh", "tol": 1e-3}, "needs mesher"),
+                        ({"strategy": "remesh", "mesher": mesher}, "tol = None"),
+                        ({"strategy": "remesh", "mesher": mesher, "tol": -1.0}, "tol = -1.0"),
+                        ({"strategy": "remesh", "mesher": mesher, "tol": 1e-3, "growth": 1.0},
+                         "growth = 1.0"),
+                        ({"strategy": "remesh", "mesher": mesher, "tol": 1e-3, "safety": 0.0},
+                         "safety = 0.0"),
+                        ({"strategy": "remesh", "mesher": mesher, "tol": 1e-3, "least": 0.3},
+                         "options of strategy 'refine'")):
+        with pytest.raises(ValueError, match=message):
+            run(**kw)
+    n = geo.mesh.topology.index_map(2).size_local
+    with pytest.raises(ValueError, match="one ratio per owned cell"):
+        size_field(geo, np.ones(n + 1))
+    with pytest.raises(ValueError, match="finite and positive"):
+        size_field(geo, np.zeros(n))
+    tri = np.array([[[-2.0, -2.0], [2.0, -2.0], [0.0, 2.0]]])
+    with pytest.raises(ValueError, match="sizes finite and positive"):
+        disc(comm, h=0.5, mesh_size=SizeField(tri, np.array([[0.1, -0.1, 0.1]])))
+    with pytest.raises(ValueError, match="values \\(n, 3\\)"):
+        disc(comm, h=0.5, mesh_size=SizeField(tri, np.ones((1, 2))))
+    # a field that covers the disc: the size where it is below h (0.05 here: ~4x the cells)
+    coarse = disc(comm, h=0.2).mesh.topology.index_map(2).size_global
+    fine = disc(comm, h=0.2, mesh_size=SizeField(tri, np.full((1, 3), 0.1)))
+    assert fine.mesh.topology.index_map(2).size_global > 3 * coarse
 
 
 def test_buckled_state_carried_to_refined_meshes(comm):

@@ -64,14 +64,14 @@ from dolfinx import fem
 from dolfinx.fem.petsc import set_bc
 
 from fvk_dolfinx import compat, energy
-from fvk_dolfinx.geometry import Geometry, refine_geometry
+from fvk_dolfinx.geometry import Geometry, refine_geometry, size_field
 from fvk_dolfinx.plate import FvKPlate
 from fvk_dolfinx.point_sources import PointSource
 from fvk_dolfinx.state import FvKState
 from fvk_dolfinx.utils import global_max, global_sum
 
-__all__ = ["INDICATORS", "AdaptStep", "adapt", "cell_values", "dorfler_mark", "dual_solution",
-           "indicator", "total", "transfer_state"]
+__all__ = ["INDICATORS", "STRATEGIES", "AdaptStep", "adapt", "cell_values", "dorfler_mark",
+           "dual_solution", "indicator", "predicted_ratios", "total", "transfer_state"]
 
 # "residual": eta_K in the energy norm; "residual_h1": the same times h_K, an H1-type weighting
 # (duality: the H1 error of a fourth-order problem is locally h times its energy error);
@@ -433,13 +433,131 @@ def _default_solve(plate, start):
     return plate.solve(initial=start)
 
 
+# --- predicted meshes (strategy "remesh") -----------------------------------------------------
+
+STRATEGIES = ("refine", "remesh")
+
+
+def _orders(kind: str, degree: int) -> tuple[float, float, int]:
+    """(s, s at point value sources, q): eta_K ~ h_K^s where the solution is smooth (the
+    cell's area included: P_p's energy norm is h^(p-1) per unit area, so the energy kind's
+    eta_K ~ h^p, the H1 weighting one h more, the goal's primal times dual weights
+    h^(2p - 2) times the area h^2), h_K^1 (times h) in a cell holding a point value source
+    (its term h^2/s |c|^2, the module docstring); the estimate is (sum eta_K^q)^(1/q)."""
+    if kind == "residual":
+        return degree, 1.0, 2
+    if kind == "residual_h1":
+        return degree + 1, 2.0, 2
+    return 2 * degree, 2 * degree, 1
+
+
+def _source_cells(plate) -> np.ndarray:
+    """The owned cells that hold a point source of the plate (a defect's point)."""
+    cells = [c for source in plate.point_sources
+             for c, _ in _point_shares(plate.mesh, source.points)]
+    return np.unique(np.concatenate(cells)) if cells else np.zeros(0, dtype=np.int64)
+
+
+def _bisect_log(comm, lo: float, hi: float, too_big: Callable) -> float:
+    """The t in [lo, hi] (bisection on log t, 60 halvings; ``too_big`` collective and monotone:
+    false at lo, true at hi) where ``too_big`` turns true."""
+    a, b = np.log(lo), np.log(hi)
+    for _ in range(60):
+        mid = 0.5 * (a + b)
+        if too_big(float(np.exp(mid))):
+            b = mid
+        else:
+            a = mid
+    return float(np.exp(a))
+
+
+def predicted_ratios(plate, eta2: fem.Function, kind: str, tol: float, *, growth: float = 8.0,
+                     order: float | None = None, point_order: float | None = None,
+                     clamp: tuple[float, float] = (1e-3, 4.0)) -> tuple[np.ndarray, float]:
+    """The new size over the old per owned cell that equidistributes the estimate to ``tol``.
+
+    With eta_K ~ h_K^s (s: ``order``, ``point_order`` in the cells that hold a point source;
+    defaults from the kind and the plate's degree, :func:`_orders`), a cell resized by
+    ``rho_K = (t / eta_K)^(1/s)`` splits into rho_K^-2 cells of estimate t each, so the new
+    mesh has ``N(t) = sum_K rho_K^-2`` cells and the estimate ``(N(t) t^q)^(1/q)``; t is the
+    target per cell where that equals ``tol`` (all eta_K equal: the equidistributed mesh), or,
+    if that mesh would have more than ``growth`` times the cells, where ``N(t)`` is that many
+    (a smaller step, whose solve predicts the next one better). rho is clamped to ``clamp``.
+
+    Returns:
+        (rho per owned cell, the predicted estimate of the new mesh). Collective.
+    """
+    s, s_point, q = _orders(kind, plate.degree)
+    s = np.full(len(cell_values(eta2)), float(order or s))
+    s[_source_cells(plate)] = float(point_order or s_point)
+    eta = np.maximum(cell_values(eta2), 0.0)
+    eta = np.sqrt(eta) if q == 2 else eta
+    eta = np.maximum(eta, 1e-300)
+    comm = plate.comm
+
+    def rho(t):
+        return np.clip((t / eta) ** (1.0 / s), *clamp)
+
+    def cells(t):
+        return global_sum(comm, float(np.sum(rho(t) ** -2.0)))
+
+    def estimate(t):
+        r = rho(t)
+        return global_sum(comm, float(np.sum((eta * r**s) ** q * r**-2.0))) ** (1.0 / q)
+
+    hi = global_max(comm, float(eta.max(initial=0.0)))
+    t = _bisect_log(comm, hi * 1e-30, hi, lambda t: estimate(t) > tol)
+    n_old = global_sum(comm, float(len(eta)))
+    if cells(t) > growth * n_old:
+        t = _bisect_log(comm, t, hi, lambda t: cells(t) < growth * n_old)
+    return rho(t), estimate(t)
+
+
+def _check_remesh(strategy, mesher, tol, growth, safety, least, deep) -> None:
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy {strategy!r} is not known; allowed: {', '.join(STRATEGIES)}")
+    if strategy == "refine":
+        return
+    if not callable(mesher):
+        raise ValueError("strategy 'remesh' needs mesher: a callable SizeField -> Geometry "
+                         "(a builder with mesh_size=, e.g. lambda m: disc(comm, h=0.2, "
+                         "mesh_size=m))")
+    if tol is None or not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol = {tol!r} is not allowed; strategy 'remesh' needs a positive "
+                         "target of the estimate")
+    if not (np.isfinite(growth) and growth > 1.0):
+        raise ValueError(f"growth = {growth!r} is not allowed; it must be > 1")
+    if not 0.0 < safety <= 1.0:
+        raise ValueError(f"safety = {safety!r} is not allowed; it must be in (0, 1]")
+    if least or deep:
+        raise ValueError("least and deep are options of strategy 'refine' (Plaza bisection), "
+                         "not of 'remesh'")
+
+
+# --- the loop ---------------------------------------------------------------------------------
+
+
+def _advance(strategy, geometry, plate, eta2, kind, fraction, least, deep, boundary, remesh):
+    """The next Geometry: Dörfler's set bisected, or the domain remeshed to the predicted
+    sizes (``remesh``: mesher, tol, growth, order, point_order)."""
+    if strategy == "refine":
+        twice = dorfler_mark(eta2, deep) if deep > 0.0 else None
+        return refine_geometry(geometry, dorfler_mark(eta2, fraction, least), boundary, twice)
+    mesher, tol, options = remesh
+    ratios, _ = predicted_ratios(plate, eta2, kind, tol, **options)
+    return mesher(size_field(geometry, ratios))
+
+
 def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction: float = 0.5,
           max_dofs: int | None = None, solve: Callable | None = None,
           kind: str = "residual", boundary: Callable | None = None,
           log: Callable | None = None, first: tuple | None = None,
           transfer: bool = True, least: float = 0.0, deep: float = 0.0,
-          until: Callable | None = None) -> list[AdaptStep]:
-    """Solve, estimate, mark (Dörfler), refine; repeat.
+          until: Callable | None = None, strategy: str = "refine",
+          mesher: Callable | None = None, tol: float | None = None, growth: float = 8.0,
+          safety: float = 0.8, order: float | None = None,
+          point_order: float | None = None) -> list[AdaptStep]:
+    """Solve, estimate, mark (Dörfler) and refine, or remesh to a predicted size; repeat.
 
     Args:
         geometry: the starting Geometry (order 1 or 2).
@@ -466,10 +584,19 @@ def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction:
             singularity, whose grading then needs half the solves.
         until: optional ``step -> bool``: stop after the first step where it is true (e.g. an
             error below a target; its own time is not counted in the step's seconds).
+        strategy: "refine" (Plaza bisection of Dörfler's set, the default) or "remesh": the
+            domain meshed anew by ``mesher`` to the sizes :func:`predicted_ratios` gives for
+            the estimate ``safety * tol`` (at most ``growth`` times the cells per step); the
+            loop stops at an estimate <= ``tol``. ``order``, ``point_order``: its exponents
+            of eta_K in h_K (defaults from the kind and the degree).
+        mesher: ``SizeField -> Geometry`` for "remesh": the package's builder of the same
+            domain with ``mesh_size=`` (the same tags, names and curved cells as a fresh mesh;
+            :func:`fvk_dolfinx.geometry.size_field`).
 
     Returns:
         The steps, coarsest first; each step's ``extra`` holds the seconds of its phases
-        ("plate", "transfer", "solve", "indicator", "refine"). Collective.
+        ("plate", "transfer", "solve", "indicator", "refine": the refinement or the remeshing).
+        Collective.
     """
     if int(steps) != steps or steps < 1:
         raise ValueError(f"steps = {steps!r} is not allowed; it must be an integer >= 1")
@@ -482,8 +609,10 @@ def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction:
                          "in (0, 1]")
     if not 0.0 <= deep <= fraction:
         raise ValueError(f"deep = {deep!r} is not allowed; it must be in [0, fraction]")
+    _check_remesh(strategy, mesher, tol, growth, safety, least, deep)
+    remesh = (mesher, None if tol is None else safety * tol,
+              {"growth": growth, "order": order, "point_order": point_order})
     solve = solve or _default_solve
-    comm = geometry.comm
     out: list[AdaptStep] = []
     start = None
     for k in range(int(steps)):
@@ -504,15 +633,15 @@ def adapt(geometry: Geometry, make_plate: Callable, *, steps: int = 5, fraction:
         step = AdaptStep(geometry, plate, state, total(eta2), dofs, cells,
                          clock[-1] - clock[0], phases)
         out.append(step)
-        if log is not None and comm.rank == 0:
+        if log is not None and geometry.comm.rank == 0:
             log(f"adapt step {k}: {dofs} unknowns, {cells} cells, eta = {step.eta:.4e}, "
                 f"{step.seconds:.2f} s")
-        if k == steps - 1 or (until is not None and until(step)):
+        if (k == steps - 1 or (until is not None and until(step))
+                or (strategy == "remesh" and step.eta <= tol)):
             break
         clock.append(time.perf_counter())
-        twice = dorfler_mark(eta2, deep) if deep > 0.0 else None
-        geometry = refine_geometry(geometry, dorfler_mark(eta2, fraction, least), boundary,
-                                   twice)
+        geometry = _advance(strategy, geometry, plate, eta2, kind, fraction, least, deep,
+                            boundary, remesh)
         phases["refine"] = _lap(clock)
         step.seconds += phases["refine"]
         start = state

@@ -10,7 +10,8 @@ edges and interior curves (facets) and points (vertices):
 * :func:`from_gmsh`: a user's gmsh model or ``.msh`` / ``.geo`` file
   (:mod:`~fvk_dolfinx.geometry.gmsh_model`);
 * :func:`refine_geometry`: a Geometry refined, names and tags kept
-  (:mod:`~fvk_dolfinx.geometry.refine`).
+  (:mod:`~fvk_dolfinx.geometry.refine`); :func:`size_field`: a size field from one mesh, for
+  a builder's ``mesh_size`` (remeshing the same domain to a predicted size).
 
 The modules, lowest first: :mod:`~fvk_dolfinx.geometry.curves` (Segment, Polyline, Circle),
 :mod:`~fvk_dolfinx.geometry.domain` (the shape maths without a mesh, shared with the case
@@ -29,8 +30,15 @@ from fvk_dolfinx.geometry.geometry import (
 )
 from fvk_dolfinx.geometry.gmsh_model import from_gmsh
 from fvk_dolfinx.geometry.holes import Hole, HoledGeometry, UnmeshedHoleError, declare_holes
-from fvk_dolfinx.geometry.meshing import annulus, disc, paper_plate, polygon, rectangle
-from fvk_dolfinx.geometry.refine import circle_projection, refine_geometry
+from fvk_dolfinx.geometry.meshing import (
+    SizeField,
+    annulus,
+    disc,
+    paper_plate,
+    polygon,
+    rectangle,
+)
+from fvk_dolfinx.geometry.refine import circle_projection, refine_geometry, size_field
 
 __all__ = [
     "PAPER_CASES",
@@ -43,6 +51,7 @@ __all__ = [
     "HoledGeometry",
     "Polyline",
     "Segment",
+    "SizeField",
     "UnknownNameError",
     "UnmeshedHoleError",
     "annulus",
@@ -57,4 +66,5 @@ __all__ = [
     "polygon",
     "rectangle",
     "refine_geometry",
+    "size_field",
 ]

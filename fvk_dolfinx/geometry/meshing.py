@@ -26,6 +26,7 @@ import itertools
 import math
 import textwrap
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from mpi4py import MPI
@@ -51,7 +52,7 @@ from fvk_dolfinx.geometry.gmsh_model import GMSH_STAGE, gmsh_session, inspect_mo
 from fvk_dolfinx.geometry.holes import HOLE_CELLS, HoledGeometry, declare_holes, hole_specs
 from fvk_dolfinx.utils import on_root
 
-__all__ = ["annulus", "disc", "paper_plate", "polygon", "rectangle"]
+__all__ = ["SizeField", "annulus", "disc", "paper_plate", "polygon", "rectangle"]
 
 Points = Mapping[str, Sequence[float]] | None
 Curves = Mapping[str, CurveSpec] | None
@@ -223,8 +224,10 @@ def _add_groups(model, dim: int, groups: Mapping[str, list[int]], first_tag: int
     return tags
 
 
-def _set_sizes(model, h: float, refine: Mapping, entities: Mapping[str, tuple[int, list]]) -> None:
-    """Size h everywhere; h_local within `radius` of a refined entity, then graded up to h.
+def _set_sizes(model, h: float, refine: Mapping, entities: Mapping[str, tuple[int, list]],
+               size: SizeField | None = None) -> int | None:
+    """Size h everywhere; h_local within `radius` of a refined entity, then graded up to h; the
+    smaller of that and ``size`` where it is given (returns its gmsh view, to be removed).
 
     The size grows by 1/GRADING per unit distance: a refined zone narrower than the coarse size
     h would be missed by the mesher (it samples the size field at the coarse triangles).
@@ -232,10 +235,13 @@ def _set_sizes(model, h: float, refine: Mapping, entities: Mapping[str, tuple[in
     gmsh.option.setNumber("Mesh.MeshSizeMax", h)
     gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
     gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
-    if not refine:
-        return
+    if not refine and size is None:
+        return None
     gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
-    thresholds = []
+    thresholds, view = [], None
+    if size is not None:
+        view, field = _size_view(model, size)
+        thresholds.append(field)
     for name, (h_local, radius) in refine.items():
         dim, tags = entities[name]
         distance = model.mesh.field.add("Distance")
@@ -251,6 +257,35 @@ def _set_sizes(model, h: float, refine: Mapping, entities: Mapping[str, tuple[in
     smallest = model.mesh.field.add("Min")
     model.mesh.field.setNumbers(smallest, "FieldsList", thresholds)
     model.mesh.field.setAsBackgroundMesh(smallest)
+    return view
+
+
+@dataclass(frozen=True)
+class SizeField:
+    """A mesh size field given on triangles (remeshing, :func:`fvk_dolfinx.geometry.size_field`):
+    ``triangles`` (n, 3, 2) vertex coordinates and ``values`` (n, 3) the sizes at them; the
+    size is their piecewise-linear interpolant (gmsh's PostView field, evaluated in gmsh), the
+    builder's ``h`` where no triangle covers a point. Only rank 0's is read (gmsh runs there)."""
+
+    triangles: np.ndarray
+    values: np.ndarray
+
+
+def _size_view(model, size: SizeField) -> tuple[int, int]:
+    """Rank 0: a gmsh list view of the size field and a PostView field of it: (view, field)."""
+    tri, val = np.asarray(size.triangles, float), np.asarray(size.values, float)
+    if tri.ndim != 3 or tri.shape[1:] != (3, 2) or val.shape != tri.shape[:2] or not len(tri):
+        raise ValueError(f"mesh_size: triangles of shape (n, 3, 2) and values (n, 3), n > 0, "
+                         f"needed; got {tri.shape} and {val.shape}")
+    if not (np.isfinite(tri).all() and np.isfinite(val).all() and (val > 0).all()):
+        raise ValueError("mesh_size: the triangles must be finite, the sizes finite and positive")
+    view = gmsh.view.add("fvk_dolfinx size field")
+    # "ST" list data, per triangle: x1 x2 x3, y1 y2 y3, z1 z2 z3, then the 3 values
+    data = np.hstack([tri[:, :, 0], tri[:, :, 1], np.zeros((len(tri), 3)), val])
+    gmsh.view.addListData(view, "ST", len(tri), data.ravel().tolist())
+    field = model.mesh.field.add("PostView")
+    model.mesh.field.setNumber(field, "ViewTag", view)
+    return view, field
 
 
 def _describe_inputs(points: Mapping, curves: Mapping) -> dict[str, str]:
@@ -259,7 +294,7 @@ def _describe_inputs(points: Mapping, curves: Mapping) -> dict[str, str]:
     return out
 
 
-def _build_model(model, domain, h, points, curves, regions, refine, order) -> dict:
+def _build_model(model, domain, h, points, curves, regions, refine, order, size=None) -> dict:
     """Rank 0: check the input, build, tag and mesh the model; returns the Geometry meta data."""
     h = _check_h(h)
     points, curves, regions, refine = (dict(d or {}) for d in (points, curves, regions, refine))
@@ -284,26 +319,32 @@ def _build_model(model, domain, h, points, curves, regions, refine, order) -> di
 
     entities = {n: (1, t) for n, t in {**edges, **curve_groups}.items()}
     entities.update({n: (0, t) for n, t in point_groups.items()})
-    _set_sizes(model, h, refine, entities)
-    model.mesh.generate(2)
+    view = _set_sizes(model, h, refine, entities, size)
+    try:
+        model.mesh.generate(2)
+    finally:
+        if view is not None:
+            gmsh.view.remove(view)
     if order > 1:
         model.mesh.setOrder(order)
     return inspect_model(model, _describe_inputs(points, curves))
 
 
 def _build(comm: MPI.Comm, domain, h, points, curves, regions, refine, order, verbose,
-           holes=None) -> Geometry:
+           holes=None, size=None) -> Geometry:
     if holes:  # --- holes hook: each hole a region bounded by its named curve, then declared
         specs = on_root(comm, lambda: hole_specs(holes), GMSH_STAGE)
         curves, regions = dict(curves or {}), dict(regions or {})
         for name, spec in specs.items():
             curves[name] = spec
             regions[HOLE_CELLS.format(name)] = spec
-        geometry = _build(comm, domain, h, points, curves, regions, refine, order, verbose)
+        geometry = _build(comm, domain, h, points, curves, regions, refine, order, verbose,
+                          size=size)
         return declare_holes(geometry, {HOLE_CELLS.format(n): n for n in specs})
     with gmsh_session(comm, verbose) as model:
         meta = on_root(
-            comm, lambda: _build_model(model, domain, h, points, curves, regions, refine, order),
+            comm, lambda: _build_model(model, domain, h, points, curves, regions, refine, order,
+                                       size),
             GMSH_STAGE)
         mesh, cell_tags, facet_tags = compat.model_to_mesh(model, comm, 0, gdim=2)
     return make_geometry(comm, mesh, cell_tags, facet_tags, meta)
@@ -320,6 +361,9 @@ _BUILDER_ARGS = """
             radius of it, growing linearly to h over a further distance 2 (h - h_local).
         order: Geometry order of the mesh, 1 or 2 (curved facets on circles).
         verbose: Let gmsh print (rank 0 only).
+        mesh_size: A :class:`SizeField` (rank 0's): the mesh size where it is below h and the
+            refined zones' (remeshing to a predicted size, :func:`fvk_dolfinx.analysis.adapt`
+            with ``strategy="remesh"``).
         holes: Circles or closed Polylines inside the domain (a list: holes "hole", "hole_1",
             ...; or name -> spec), meshed and declared holes: a HoledGeometry with one
             traction-free edge per hole, named as the hole (docs/theory.md, "Inner edges").
@@ -339,7 +383,8 @@ _BUILDER_ARGS = """
 def rectangle(comm: MPI.Comm, corner: Sequence[float] = (0.0, 0.0),
               size: Sequence[float] = (2.0, 2.0), h: float = 0.1, points: Points = None,
               curves: Curves = None, regions: Curves = None, refine: Refine = None,
-              order: int = 1, *, verbose: bool = False, holes=None) -> Geometry:
+              order: int = 1, *, verbose: bool = False, holes=None,
+              mesh_size: SizeField | None = None) -> Geometry:
     """The rectangle ``corner + [0, size[0]] x [0, size[1]]``, edges bottom, right, top, left.
 
     The default is the paper's 2 x 2 plate with the origin at a corner.
@@ -352,13 +397,14 @@ def rectangle(comm: MPI.Comm, corner: Sequence[float] = (0.0, 0.0),
     if comm.bcast(not (w > 0 and hh > 0), root=0):
         raise ValueError(f"rectangle size must be positive, got {tuple(size)!r}")
     domain = rectangle_domain(corner, (w, hh))
-    return _build(comm, domain, h, points, curves, regions, refine, order, verbose, holes)
+    return _build(comm, domain, h, points, curves, regions, refine, order, verbose, holes,
+                  mesh_size)
 
 
 def disc(comm: MPI.Comm, centre: Sequence[float] = (0.0, 0.0), radius: float = 1.0,
          h: float = 0.1, points: Points = None, curves: Curves = None, regions: Curves = None,
          refine: Refine = None, order: int = 1, *, verbose: bool = False,
-         holes=None) -> Geometry:
+         holes=None, mesh_size: SizeField | None = None) -> Geometry:
     """The disc of centre ``centre`` and radius ``radius``; its edge is named "boundary".
 
     Args:
@@ -368,13 +414,14 @@ def disc(comm: MPI.Comm, centre: Sequence[float] = (0.0, 0.0), radius: float = 1
     if comm.bcast(not (float(radius) > 0), root=0):
         raise ValueError(f"disc radius must be positive, got {radius!r}")
     domain = DiscDomain(as_xy(centre, "centre"), float(radius))
-    return _build(comm, domain, h, points, curves, regions, refine, order, verbose, holes)
+    return _build(comm, domain, h, points, curves, regions, refine, order, verbose, holes,
+                  mesh_size)
 
 
 def polygon(comm: MPI.Comm, vertices: Sequence[Sequence[float]], h: float = 0.1,
             points: Points = None, curves: Curves = None, regions: Curves = None,
             refine: Refine = None, order: int = 1, *, verbose: bool = False,
-            holes=None) -> Geometry:
+            holes=None, mesh_size: SizeField | None = None) -> Geometry:
     """The simple polygon through ``vertices``; edge "edge<i>" runs from vertex i to i + 1.
 
     Args:
@@ -386,7 +433,8 @@ def polygon(comm: MPI.Comm, vertices: Sequence[Sequence[float]], h: float = 0.1,
     if comm.bcast(len(set(verts)) != len(verts) or len(verts) < 3, root=0):
         raise ValueError(f"polygon needs >= 3 distinct vertices, got {vertices!r}")
     domain = PolygonDomain(verts, tuple(f"edge{i}" for i in range(len(verts))))
-    return _build(comm, domain, h, points, curves, regions, refine, order, verbose, holes)
+    return _build(comm, domain, h, points, curves, regions, refine, order, verbose, holes,
+                  mesh_size)
 
 
 def annulus(comm: MPI.Comm, inner_radius: float = 0.3, outer_radius: float = 1.0,

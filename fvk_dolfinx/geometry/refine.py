@@ -30,9 +30,10 @@ import ufl
 from fvk_dolfinx import compat
 from fvk_dolfinx.geometry.geometry import Geometry, make_geometry
 from fvk_dolfinx.geometry.holes import HoledGeometry, with_holes
+from fvk_dolfinx.geometry.meshing import SizeField
 from fvk_dolfinx.utils import global_max
 
-__all__ = ["circle_projection", "refine_geometry"]
+__all__ = ["circle_projection", "refine_geometry", "size_field"]
 
 
 def _coordinate_mesh(order: int) -> ufl.Mesh:
@@ -277,3 +278,61 @@ def refine_geometry(geometry: Geometry, marked: np.ndarray | None = None,
     if isinstance(geometry, HoledGeometry):  # --- holes hook: the same tags, the same holes
         return with_holes(refined, geometry.holes)
     return refined
+
+
+# --- a size field for remeshing (fvk_dolfinx.analysis.adaptivity, strategy "remesh") ----------
+
+
+def _vertex_sizes(vertices: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """(cells, 3) sizes at the cells' vertices (global numbers ``vertices``): the geometric mean
+    of the sizes of the cells around each vertex."""
+    ids, inverse = np.unique(vertices.ravel(), return_inverse=True)
+    logs = np.bincount(inverse, np.repeat(np.log(sizes), 3), len(ids))
+    counts = np.bincount(inverse, minlength=len(ids))
+    return np.exp(logs / counts)[inverse].reshape(-1, 3)
+
+
+def _padded(vertices: np.ndarray, x: np.ndarray, values: np.ndarray):
+    """The triangles with one more across each boundary edge (the cell reflected through the
+    edge's midpoint, its values carried along): the size field then also covers the true
+    boundary outside the straight cells' chords (a curved boundary's sagitta)."""
+    edges = np.concatenate([vertices[:, [1, 2]], vertices[:, [2, 0]], vertices[:, [0, 1]]])
+    keys = np.sort(edges, axis=1)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    boundary = np.flatnonzero(counts[inverse.ravel()] == 1)
+    # row j * n + c of `edges` is edge j of cell c, the one opposite its vertex j
+    cell, opposite = boundary % len(vertices), boundary // len(vertices)
+    a, b = (opposite + 1) % 3, (opposite + 2) % 3
+    xa, xb, xc = x[cell, a], x[cell, b], x[cell, opposite]
+    va, vb, vc = values[cell, a], values[cell, b], values[cell, opposite]
+    extra_x = np.stack([xa, xb, xa + xb - xc], axis=1)
+    extra_v = np.stack([va, vb, vc], axis=1)
+    return np.concatenate([x, extra_x]), np.concatenate([values, extra_v])
+
+
+def size_field(geometry: Geometry, ratios: np.ndarray) -> SizeField:
+    """A size field to remesh ``geometry``'s domain with (a builder's ``mesh_size``): in each
+    owned cell K the new size is ``ratios[K]`` times K's mean edge length, at each vertex the
+    geometric mean over its cells, linear in between (straight cells, padded by one reflected
+    cell across each boundary edge so that a curved boundary is covered).
+
+    Collective: every rank's cells are gathered to rank 0, where gmsh runs (the old mesh's
+    vertices and one size per cell; rank 0's SizeField holds them, the others' are empty).
+    """
+    msh = geometry.mesh
+    n = msh.topology.index_map(2).size_local
+    ratios = np.asarray(ratios, dtype=float)
+    if ratios.shape != (n,):
+        raise ValueError(f"size_field: one ratio per owned cell needed ({n}), got {ratios.shape}")
+    if not (np.isfinite(ratios).all() and (ratios > 0).all()):
+        raise ValueError("size_field: the ratios must be finite and positive")
+    imap = compat.geometry_index_map(msh)
+    nodes = compat.geometry_dofmap(msh)[:n, :3]
+    vertices = imap.local_to_global(np.ascontiguousarray(nodes).ravel()).reshape(-1, 3)
+    x = msh.geometry.x[nodes][:, :, :2]
+    edges = np.linalg.norm(x - np.roll(x, 1, axis=1), axis=2).mean(axis=1)
+    parts = msh.comm.gather((vertices, x, ratios * edges), root=0)
+    if msh.comm.rank != 0:
+        return SizeField(np.zeros((0, 3, 2)), np.zeros((0, 3)))
+    vertices, x, sizes = (np.concatenate(p) for p in zip(*parts, strict=True))
+    return SizeField(*_padded(vertices, x, _vertex_sizes(vertices, sizes)))
