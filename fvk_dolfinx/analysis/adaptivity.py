@@ -47,7 +47,12 @@ meshes through their straight skeleton, distributed: no rank gathers the mesh); 
 solves, estimates, marks and refines in turn, the previous state interpolated as Newton's start
 (``transfer``), optionally in larger steps (``least``: a minimum share of cells marked; the
 loop's cost over its last solve is about r / (r - 1) for a growth r of the unknowns per step,
-docs/PERFORMANCE.md) and until a criterion holds (``until``).
+docs/PERFORMANCE.md) and until a criterion holds (``until``). With ``strategy="remesh"`` it
+predicts the mesh instead of bisecting towards it (:func:`predicted_ratios`: the sizes that
+equidistribute the estimate to a target, from eta_K ~ h_K^s) and meshes the domain anew with
+the package's own builder (``mesher``, a builder with ``mesh_size=``,
+:func:`fvk_dolfinx.geometry.size_field`): 2-3 solves instead of Plaza's ~6 halvings towards
+a disclination.
 """
 
 from __future__ import annotations
