@@ -29,6 +29,7 @@ from fvk_dolfinx.analysis.adaptivity import (
     dorfler_mark,
     dual_solution,
     indicator,
+    predicted_ratios,
     total,
 )
 from fvk_dolfinx.analysis.buckling import buckled_state
@@ -240,6 +241,30 @@ def test_remesh_loop_reaches_the_tolerance(comm):
     for a, b in zip(runs[0], runs[-1], strict=True):
         assert a[0] == b[0] and a[1] == pytest.approx(b[1], rel=1e-8)
         assert a[2] == pytest.approx(b[2], rel=1e-6)
+
+
+def test_predicted_sizes_equidistribute(comm):
+    """predicted_ratios against its closed form: with one exponent s everywhere, the
+    equidistributed target per cell is t = (tol^2 / S)^(1 / (2 - 2/s)) with S = sum eta_K^(2/s)
+    (then sqrt(N(t)) t = tol, N(t) = sum rho_K^-2); the predicted estimate is tol to the
+    bisection's 1e-9, every new cell's estimate eta_K rho_K^s is t, and with a growth cap the
+    new cell count is growth times the old (to 1e-9) and the estimate above tol."""
+    plate = dipole_plate(dipole_geometry(comm, 0.3, 2), 2)
+    eta2 = indicator(plate, dipole_solve(plate), "residual_h1")
+    eta = np.sqrt(cell_values(eta2))
+    cells = comm.allreduce(len(eta), op=MPI.SUM)
+    s, tol = 3.0, 1e-3
+    S = comm.allreduce(float(np.sum(eta ** (2 / s))), op=MPI.SUM)
+    t = (tol**2 / S) ** (1 / (2 - 2 / s))
+    rho, estimate = predicted_ratios(plate, eta2, "residual_h1", tol, order=s, point_order=s,
+                                     growth=1e6, clamp=(1e-9, 1e9))
+    assert estimate == pytest.approx(tol, rel=1e-9)
+    assert eta * rho**s == pytest.approx(np.full(len(eta), t), rel=1e-8)
+    rho, estimate = predicted_ratios(plate, eta2, "residual_h1", 1e-6, growth=4.0)
+    assert comm.allreduce(float(np.sum(rho**-2.0)), op=MPI.SUM) == pytest.approx(4 * cells,
+                                                                                 rel=1e-9)
+    assert estimate > 1e-6
+    plate.destroy()
 
 
 def test_remesh_refusals(comm):
