@@ -38,6 +38,7 @@ from fvk_dolfinx.geometry import (
     Circle,
     Segment,
     SizeField,
+    annulus,
     circle_projection,
     disc,
     rectangle,
@@ -301,6 +302,9 @@ def test_remesh_refusals(comm):
     coarse = disc(comm, h=0.2).mesh.topology.index_map(2).size_global
     fine = disc(comm, h=0.2, mesh_size=SizeField(tri, np.full((1, 3), 0.1)))
     assert fine.mesh.topology.index_map(2).size_global > 3 * coarse
+    # a plate with a hole keeps it (meshed: the area is the disc's, to the chords' ~2e-3)
+    holed = annulus(comm, h=0.2, mesh_size=SizeField(tri, np.full((1, 3), 0.1)))
+    assert list(holed.holes) == ["inner"] and holed.area() == pytest.approx(math.pi, rel=1e-2)
 
 
 def test_buckled_state_carried_to_refined_meshes(comm):

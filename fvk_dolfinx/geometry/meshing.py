@@ -441,7 +441,7 @@ def annulus(comm: MPI.Comm, inner_radius: float = 0.3, outer_radius: float = 1.0
             h: float = 0.1, centre: Sequence[float] = (0.0, 0.0), points: Points = None,
             curves: Curves = None, regions: Curves = None, refine: Refine = None,
             order: int = 1, *, inner: str = ANNULUS_EDGES[1], outer: str = ANNULUS_EDGES[0],
-            verbose: bool = False) -> HoledGeometry:
+            verbose: bool = False, mesh_size: SizeField | None = None) -> HoledGeometry:
     """The annulus ``inner_radius < |x - centre| < outer_radius``, its hole meshed.
 
     Edges: ``outer`` (the outer circle, default "outer") and ``inner`` (the hole's edge,
@@ -453,7 +453,7 @@ def annulus(comm: MPI.Comm, inner_radius: float = 0.3, outer_radius: float = 1.0
         inner_radius, outer_radius: The radii, ``0 < inner_radius < outer_radius``.
         centre: Centre.
         inner, outer: Names of the two edges.
-        h, points, curves, regions, refine, order, verbose: As for :func:`disc`.
+        h, points, curves, regions, refine, order, verbose, mesh_size: As for :func:`disc`.
 
     Returns:
         The HoledGeometry (one hole, ``inner``).
@@ -465,7 +465,7 @@ def annulus(comm: MPI.Comm, inner_radius: float = 0.3, outer_radius: float = 1.0
     c = as_xy(centre, "centre")
     domain = DiscDomain(c, b, (outer,))
     return _build(comm, domain, h, points, curves, regions, refine, order, verbose,
-                  {inner: Circle(c, a)})
+                  {inner: Circle(c, a)}, mesh_size)
 
 
 for _builder in (rectangle, disc, polygon):
@@ -475,7 +475,8 @@ for _builder in (rectangle, disc, polygon):
 
 
 def paper_plate(comm: MPI.Comm, case: str, h: float = 0.1, *, refine: Refine = None,
-                order: int = 1, verbose: bool = False) -> Geometry:
+                order: int = 1, verbose: bool = False,
+                mesh_size: SizeField | None = None) -> Geometry:
     """The paper's 2 x 2 plate (origin at a corner) for one of its defect layouts.
 
     Every case names the points "centre" (1, 1) and the corners "bottom_left", "bottom_right",
@@ -491,6 +492,7 @@ def paper_plate(comm: MPI.Comm, case: str, h: float = 0.1, *, refine: Refine = N
         refine: As for :func:`rectangle`.
         order: Geometry order, 1 or 2.
         verbose: Let gmsh print (rank 0 only).
+        mesh_size: As for :func:`rectangle`.
 
     Returns:
         The Geometry.
@@ -498,4 +500,4 @@ def paper_plate(comm: MPI.Comm, case: str, h: float = 0.1, *, refine: Refine = N
     if comm.bcast(case not in PAPER_CASES, root=0):
         raise ValueError(f"unknown paper case {case!r}; cases: {list(PAPER_CASES)}")
     return rectangle(comm, h=h, refine=refine, order=order, verbose=verbose,
-                     **paper_inputs(case))
+                     mesh_size=mesh_size, **paper_inputs(case))
