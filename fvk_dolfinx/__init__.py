@@ -53,6 +53,7 @@ from fvk_dolfinx.geometry import (
     HoledGeometry,
     Polyline,
     Segment,
+    SizeField,
     UnmeshedHoleError,
     annulus,
     disc,
@@ -61,6 +62,7 @@ from fvk_dolfinx.geometry import (
     polygon,
     rectangle,
     refine_geometry,
+    size_field,
 )
 from fvk_dolfinx.loads import MembraneLoad
 from fvk_dolfinx.material import Material
@@ -100,6 +102,7 @@ __all__ = [
     "ReferenceShape",
     "ScrewDislocation",
     "Segment",
+    "SizeField",
     "SoftSpectrum",
     "SolveWarning",
     "StretchingGrowth",
@@ -132,6 +135,7 @@ __all__ = [
     "rectangle",
     "refine_geometry",
     "relax_defects",
+    "size_field",
     "soft_spectrum",
     "symmetric_tilt_wall",
     "__version__",

@@ -482,7 +482,8 @@ def predicted_ratios(plate, eta2: fem.Function, kind: str, tol: float, *, growth
     """The new size over the old per owned cell that equidistributes the estimate to ``tol``.
 
     With eta_K ~ h_K^s (s: ``order``, ``point_order`` in the cells that hold a point source;
-    defaults from the kind and the plate's degree, :func:`_orders`), a cell resized by
+    defaults for P_p: p, p + 1, 2p for "residual", "residual_h1", "max_deflection", and 1, 2,
+    2p at a point source), a cell resized by
     ``rho_K = (t / eta_K)^(1/s)`` splits into rho_K^-2 cells of estimate t each, so the new
     mesh has ``N(t) = sum_K rho_K^-2`` cells and the estimate ``(N(t) t^q)^(1/q)``; t is the
     target per cell where that equals ``tol`` (all eta_K equal: the equidistributed mesh), or,

@@ -362,8 +362,8 @@ _BUILDER_ARGS = """
         order: Geometry order of the mesh, 1 or 2 (curved facets on circles).
         verbose: Let gmsh print (rank 0 only).
         mesh_size: A :class:`SizeField` (rank 0's): the mesh size where it is below h and the
-            refined zones' (remeshing to a predicted size, :func:`fvk_dolfinx.analysis.adapt`
-            with ``strategy="remesh"``).
+            refined zones' (remeshing to a predicted size,
+            :func:`fvk_dolfinx.analysis.adaptivity.adapt` with ``strategy="remesh"``).
         holes: Circles or closed Polylines inside the domain (a list: holes "hole", "hole_1",
             ...; or name -> spec), meshed and declared holes: a HoledGeometry with one
             traction-free edge per hole, named as the hole (docs/theory.md, "Inner edges").
