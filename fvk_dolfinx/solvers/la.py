@@ -48,9 +48,10 @@ MUMPS_LDLT: dict[str, Any] = {
 }
 
 
-#: Unknowns from which :class:`MumpsFactor` uses BLR by default; None: never. BLR won at no
-#: measured size (2.6e5, 1e6 unknowns): its inexact Newton steps cost more iterations than
-#: its cheaper factorisations save (docs/PERFORMANCE.md, "Memory of the direct solver").
+#: Unknowns from which :class:`MumpsFactor` uses BLR by default; None: never. BLR won per
+#: Newton solve at no measured size (2.6e5 and 1e6 unknowns, 1 and 2 ranks; 1.1-1.3 x and
+#: 1.8 x the full-rank solve time): its inexact Newton steps cost more iterations than its
+#: cheaper factorisations save (docs/PERFORMANCE.md, "Memory of the direct solver").
 BLR_MIN_UNKNOWNS: int | None = None
 #: BLR's default dropping tolerance CNTL(7): the largest at which every measured inertia was
 #: still exact, with a margin (docs/PERFORMANCE.md).
