@@ -210,6 +210,7 @@ def factor_sweep(plate, flat, tolerances, ooc=True):
                     "mem_mb_max_rank": F.getMumpsInfog(21), "mem_mb_total": F.getMumpsInfog(22),
                     "entries": _entries(F.getMumpsInfog(35 if blr else 29)),
                     "gflop": (F.getMumpsRinfog(14) if blr else F.getMumpsRinfog(3)) / 1e9})
+        del F  # our reference to the factor, so that the KSP's destroy frees it now
         ksp.destroy()
     J.destroy()
     return out
