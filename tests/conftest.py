@@ -57,6 +57,7 @@ def _prepare_jit_cache(cache_dir: str | None) -> list[str]:
                                            defaults["cffi_extra_compile_args"][1])
     if cache_dir:
         defaults["cache_dir"] = (pathlib.Path(cache_dir).absolute(), defaults["cache_dir"][1])
+    _fast_jit_lookup()
     if os.environ.get("PYTEST_XDIST_WORKER") or MPI.COMM_WORLD.rank != 0:
         return []  # the controller, or rank 0, does it once
     stale = []
@@ -69,6 +70,58 @@ def _prepare_jit_cache(cache_dir: str | None) -> list[str]:
         except OSError:  # done by another process meanwhile
             pass
     return stale
+
+
+def _fast_jit_lookup() -> None:
+    """Two costs of every ``fem.form`` whose module is already compiled, removed for the suite
+    (docs/PERFORMANCE.md, "The 2-rank pass"):
+
+    - DOLFINx's ``ffcx_jit`` (0.9 and 0.11 alike) runs FFCx on rank 0 first, then, after a
+      collective, on the other ranks: on 2 ranks the UFL signature and the cache lookup are
+      paid twice in wall time, one rank idle meanwhile. Here every rank runs FFCx at once and
+      one allreduce makes a failure everyone's (no rank left in a later collective). A module
+      not yet compiled is then compiled by the rank that creates its .c file first, the
+      others wait for its .c.cached: FFCx's own lock, the one the serial pass's two pytest
+      workers already share the cache by.
+    - FFCx finds a cached module by listing the cache folder (thousands of files: about 10 ms
+      per form); a module this process has loaded once is given again from a dict.
+    """
+    try:
+        from dolfinx import jit
+        from ffcx.codegeneration import jit as ffcx_jit_module
+    except ImportError:
+        return
+    if getattr(jit.ffcx_jit, "fvk_concurrent", False):
+        return
+    local_jit = jit.ffcx_jit.__wrapped__  # DOLFINx's function without its MPI wrapper
+    lookup = ffcx_jit_module.get_cached_module
+    loaded: dict = {}
+
+    def get_cached_module(module_name, object_names, cache_dir, timeout):
+        key = (str(cache_dir), module_name, tuple(object_names))
+        if key in loaded:
+            return loaded[key]
+        found = lookup(module_name, object_names, cache_dir, timeout)
+        if found[0] is not None:
+            loaded[key] = found
+        return found
+
+    def ffcx_jit(comm, *args, **kwargs):
+        output, error = None, None
+        try:
+            output = local_jit(*args, **kwargs)
+        except Exception as e:  # raised below on every rank, after the allreduce
+            error = e
+        if comm.size > 1 and comm.allreduce(error is not None, op=MPI.LOR) and error is None:
+            raise RuntimeError("JIT compilation of a form failed on another rank")
+        if error is not None:
+            raise error
+        return output
+
+    ffcx_jit.fvk_concurrent = True
+    ffcx_jit.__wrapped__ = local_jit
+    ffcx_jit_module.get_cached_module = get_cached_module
+    jit.ffcx_jit = ffcx_jit
 
 
 def _jit_cache_dir() -> pathlib.Path | None:
@@ -102,7 +155,9 @@ def pytest_sessionstart(session):
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
-    """Tests marked `serial` run on one rank only; under mpirun they are skipped, visibly.
+    """Tests marked `serial` run on one rank only; under mpirun they are skipped, visibly (with
+    the mark's `reason`, if it has one: why 2 ranks would add nothing, e.g. which test checks
+    the same computation on 2 ranks).
 
     Tests marked `no_mpi` build no mesh (nothing of theirs is distributed over the ranks: pure
     Python, input validation, closed forms, programs run in a child process): the 2-rank pass
@@ -128,7 +183,10 @@ def pytest_collection_modifyitems(config, items):
         skip_rate = pytest.mark.skip(reason="convergence study (runs in the serial pass)")
         for item in items:
             if "serial" in item.keywords:
-                item.add_marker(skip)
+                why = item.get_closest_marker("serial")
+                why = why.kwargs.get("reason") if why is not None else None
+                item.add_marker(pytest.mark.skip(reason=f"{skip.kwargs['reason']}: {why}")
+                                if why else skip)
             elif "convergence" in item.keywords:
                 item.add_marker(skip_rate)
         # no_mpi: nothing distributed to repeat on 2 ranks; deselected (pytest's "deselected")
@@ -344,9 +402,33 @@ def mpi_tmp_path(request):
         shutil.rmtree(path, ignore_errors=True)
 
 
-@pytest.fixture(autouse=True)
-def _collect_between_tests():
-    """Destroy PETSc objects on every rank at the same point (avoids collective deadlocks)."""
-    yield
+def pytest_collection_finish(session):
+    """Everything made before the first test (the imported modules, the collected tests: some
+    10^6 objects) lives for the whole session: it is frozen out of the garbage collector."""
     gc.collect()
+    gc.freeze()
+
+
+_GC_MODULE = [None]  # the test module of the last test (tests/conftest.py, below)
+
+
+@pytest.fixture(autouse=True)
+def _collect_between_tests(request):
+    """Destroy PETSc objects on every rank at the same point (avoids collective deadlocks).
+
+    A full collection scans every object of the process: it was most of a small test's time
+    (0.07 of 0.08 CPU s; 22 s over the 2-rank pass's 314 tests). So what survives a test's
+    collection is frozen (gc.freeze: out of the collector's scans, also of its automatic
+    ones), and the collection after the next test scans only what that test made; after the
+    first test of each module everything is thawed and collected in full (the previous
+    module's fixtures, released at its end, included), then frozen again. An object that
+    dies within a module while frozen (a cycle that outlived its test) waits for that.
+    """
+    yield
+    module = getattr(request.node.module, "__name__", None)
+    if module != _GC_MODULE[0]:
+        _GC_MODULE[0] = module
+        gc.unfreeze()
+    gc.collect()
+    gc.freeze()
     MPI.COMM_WORLD.barrier()

@@ -411,19 +411,40 @@ def _disclination_state(name: str, comm=MPI.COMM_WORLD):
     return plate, state, cases.state_summary(state)
 
 
+DISCL_CASES = ("disclgrowth1_a", "disclgrowth1_b", "disclgrowth1_c", "disclgrowth1_d",
+               "disclgrowth1_e", "disclgrowth2_a", "disclgrowth2_b")
+# The 2-rank pass solves two of the seven cases (the fixture is 23 s of wall on 2 ranks, the
+# costliest of that pass): the seven differ only in the numbers of their sources (s, Lap Q,
+# Lap P), not in the code they run (the "shapes" search, the inertia count, the summary), so
+# 1a (a disclination alone, symmetric under w -> -w) and 1e (with bending growth, which
+# breaks that symmetry) cover what 2 ranks add; the claims on the others are compared once,
+# in the serial pass.
+DISCL_TWO_RANKS = ("disclgrowth1_a", "disclgrowth1_e")
+ONE_RANK = ("claims on disclination cases whose code path test_found_states_are_stable and "
+            "test_bending_growth_fixes_the_sign_of_w run on 2 ranks (disclgrowth1_a, 1e)")
+
+
+class _Solved(dict):
+    """The disclination cases, each solved on first use."""
+
+    def __missing__(self, name):
+        self[name] = _disclination_state(name)
+        return self[name]
+
+
 @pytest.fixture(scope="module")
 def discl():
-    """The few disclination-growth cases the claims need, solved once per module."""
-    return {n: _disclination_state(n) for n in
-            ("disclgrowth1_a", "disclgrowth1_b", "disclgrowth1_c", "disclgrowth1_d",
-             "disclgrowth1_e", "disclgrowth2_a", "disclgrowth2_b")}
+    """The few disclination-growth cases the claims need, each solved once per module."""
+    return _Solved()
 
 
 def test_found_states_are_stable(discl):
-    for name, (_plate, state, _summary) in discl.items():
-        assert state.stability == 0, name
+    names = DISCL_CASES if MPI.COMM_WORLD.size == 1 else DISCL_TWO_RANKS
+    for name in names:
+        assert discl[name][1].stability == 0, name
 
 
+@pytest.mark.serial(reason=ONE_RANK)
 def test_stretching_growth_gives_gaussian_curvature_minus_lap_q(discl):
     """Paper: Lap Q = +-pi/3 alone gives surfaces of Gaussian curvature about -Lap Q (up to
     stretching and the boundary). Measured near the centre at h = 0.2: -1.024 and +1.056 for
@@ -433,6 +454,7 @@ def test_stretching_growth_gives_gaussian_curvature_minus_lap_q(discl):
         assert k == pytest.approx(-lap_q, rel=0.1), (name, k)
 
 
+@pytest.mark.serial(reason=ONE_RANK)
 def test_theta_positive_saddle_negative_cone(discl):
     saddle = discl["disclgrowth1_a"][2]
     cone = discl["disclgrowth1_b"][2]
@@ -474,6 +496,7 @@ def test_bending_growth_fixes_the_sign_of_w(discl):
     assert summary["points"]["centre"] < 0
 
 
+@pytest.mark.serial(reason=ONE_RANK)
 def test_same_sign_growth_enhances_opposite_screens(discl):
     """Measured (h = 0.2): max|w| 0.667 (same sign) > 0.457 (Theta alone); curvature near the
     centre -5.99 (same), -4.82 (alone), -3.13 (opposite)."""

@@ -169,6 +169,11 @@ def test_glide_to_the_free_edge(comm):
     assert max(errors) < 0.04 and max(f_err) < 0.04 and np.all(np.diff(x) > 0)
 
 
+# 5.7 s CPU on 2 ranks (two trajectories): each stop is decided from the defect's site (the
+# same on every rank) and from where its force can still be measured, which
+# test_glide_to_the_free_edge's exit checks on 2 ranks; the stops are compared serially.
+@pytest.mark.serial(reason="stops decided as test_glide_to_the_free_edge's exit, which runs on "
+                           "2 ranks")
 def test_clamped_edge_and_pin_stop_the_run(comm):
     """The same glide towards a clamped edge stops the run with "clamped_edge" within the
     stop distance; towards a pin at (0.85, 0) (the edge free) with "pin" (where the force can

@@ -1,8 +1,11 @@
 """``python3 -m fvk_dolfinx resume`` of a ``[dynamics]`` case (issue 21; docs/derivations/
 dynamics.md §7): a run stopped by a small ``max_steps`` goes on from its checkpoint to the end
 and its trajectory is that of an uninterrupted run; a folder without the dynamics checkpoint is
-refused before meshing, naming the missing file. Runs on 1 and 2 ranks (the checkpoint's state
-is stored by dof coordinates).
+refused before meshing, naming the missing file. The resumed run is compared in the serial
+pass; on 2 ranks (the checkpoint's state is stored by dof coordinates) the same resume, by the
+same function (``evolve_defects(resume=True)``, which the CLI calls through
+``cases.dynamics_table.run_dynamics``), is tests/test_dynamics.py's
+test_resume_from_checkpoint; the refusals run on 1 and 2 ranks.
 """
 
 import json
@@ -49,19 +52,20 @@ def close(a: float, b: float, tol: float) -> bool:
     return (math.isnan(a) and math.isnan(b)) or abs(a - b) <= tol * max(1.0, abs(b))
 
 
+# 7.5 s CPU, 10 s of wall on 2 ranks: two whole trajectories (the uninterrupted run and the
+# stopped one resumed), whose parallel content test_dynamics.py's resume test checks already.
+@pytest.mark.serial(reason="the resume of a dynamics run that tests/test_dynamics.py::"
+                           "test_resume_from_checkpoint checks on 2 ranks")
 def test_resume_a_dynamics_run(mpi_tmp_path, capsys):
     """Run to the end into a; into b stop after 2 steps, then ``resume`` with max_steps 500:
     the same steps, times, positions and forces, the same annihilation event. Tolerance 1e-8
     relative: the resumed run recomputes its first equilibrium by Newton from the stored one
     (stored exactly, by dof coordinates), which may take one more Newton iteration than the
     uninterrupted run (changing the state by less than the solver's tolerance); measured 0
-    serial, 7e-13 on 2 ranks (printed): the stored state already passes the convergence test.
-    Then the refusals: resume into an empty folder names the missing checkpoint and state file
-    (exit 5), resume of a case with neither [dynamics] nor [continuation] is a bad command
-    (exit 2)."""
+    serial, 7e-13 on 2 ranks (printed): the stored state already passes the convergence test."""
     full = write(mpi_tmp_path / "full", "dyn.toml", case(500))
     short = write(mpi_tmp_path / "short", "dyn.toml", case(2))
-    a, b, c = mpi_tmp_path / "a", mpi_tmp_path / "b", mpi_tmp_path / "c"
+    a, b = mpi_tmp_path / "a", mpi_tmp_path / "b"
     assert main(["run", str(full), "-q", "-o", str(a)]) == EXIT_OK
     assert main(["run", str(short), "-q", "-o", str(b)]) == EXIT_OK
     cut = json.loads((b / "dyn.json").read_text())["dynamics"]
@@ -88,7 +92,13 @@ def test_resume_a_dynamics_run(mpi_tmp_path, capsys):
         csv_b = (b / "dyn_dynamics_trajectory.csv").read_text().splitlines()
         assert len(csv_b) == len(rb) + 1
         assert (b / "dyn_dynamics_paths.png").stat().st_size > 1000
-    capsys.readouterr()
+
+
+def test_resume_refusals(mpi_tmp_path, capsys):
+    """Resume into an empty folder names the missing checkpoint and state file (exit 5),
+    resume of a case with neither [dynamics] nor [continuation] is a bad command (exit 2)."""
+    full = write(mpi_tmp_path / "full", "dyn.toml", case(500))
+    c = mpi_tmp_path / "c"
     # nothing to resume: both missing files are named
     assert main(["resume", str(full), "-q", "-o", str(c)]) == EXIT_OUTPUT
     err = capsys.readouterr().err

@@ -564,8 +564,21 @@ def _square_force_checks(plate, state, defect, force):
     return exact, fd, scale, err, spread
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=() if n in FIXED_FAST else pytest.mark.slow)
-                                  for n in FIXED])
+# On 2 ranks the bending growth only: the stretching growth's force, background included, is
+# test_fixed_sources_two_ranks_equal_serial's (2 ranks = 1, to 1e-7, with a stretching growth).
+FIXED_TWO_RANKS = ("bending growth",)
+
+
+def _fixed_marks(name):
+    if name not in FIXED_FAST:
+        return (pytest.mark.slow,)
+    if name not in FIXED_TWO_RANKS:
+        return (pytest.mark.serial(reason="a source whose force test_fixed_sources_two_ranks_"
+                                          "equal_serial checks on 2 ranks against 1"),)
+    return ()
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_fixed_marks(n)) for n in FIXED])
 def test_force_with_fixed_sources(comm, square, name):
     """The force on a cored defect (r_c = 0.02 at (0.4, 0.5) of the issue's square) with each kind
     of source fixed in space, against the derivative of the discrete energy (exact, see

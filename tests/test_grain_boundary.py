@@ -50,15 +50,25 @@ def wall_energy(comm, d, count, degree=3, cells_per_radius=4.0):
     return state.energies()["stretching"]
 
 
+class _Gamma(dict):
+    """gamma_FE of a spacing, computed on first use (2 flat P3 solves)."""
+
+    def __missing__(self, d):
+        u3, u4 = (wall_energy(MPI.COMM_WORLD, d, n) for n in COUNTS)
+        self[d] = (u4 - u3) / ((COUNTS[1] - COUNTS[0]) * d)
+        return self[d]
+
+
 @pytest.fixture(scope="module")
 def walls():
     """gamma_FE for each spacing (6 flat P3 solves: 14 s CPU, 70 s wall at load 8)."""
-    comm = MPI.COMM_WORLD
-    out = {}
-    for d in SPACINGS:
-        u3, u4 = (wall_energy(comm, d, n) for n in COUNTS)
-        out[d] = (u4 - u3) / ((COUNTS[1] - COUNTS[0]) * d)
-    return out
+    return _Gamma()
+
+
+# The 2-rank pass checks one spacing (the fixture's 6 solves were 24 s of wall on 2 ranks):
+# the three are the same computation (the wall, its mesh and flat solve) at three scales, so
+# d = 0.25 covers what 2 ranks add; the others and the log test compare once, serially.
+ONE_RANK = "the same wall computation as d = 0.25 at another spacing (checked on 2 ranks)"
 
 
 def test_closed_form_sum_against_quadrature_and_read_shockley():
@@ -95,7 +105,8 @@ def test_symmetric_tilt_wall_sites_and_refusals():
         symmetric_tilt_wall(0.0, 0.0, 1.0, 0.0, 0.01)
 
 
-@pytest.mark.parametrize("d", SPACINGS)
+@pytest.mark.parametrize("d", [SPACINGS[0]] + [pytest.param(d, marks=pytest.mark.serial(
+    reason=ONE_RANK)) for d in SPACINGS[1:]])
 def test_wall_energy_per_length_matches_read_shockley(walls, d):
     """gamma_FE against the closed form: measured -2.9e-4, -3.3e-4, -5.1e-4 (d = 0.25, 0.5,
     1); the same at cores of r_c/8 (-3.8e-4 at d = 0.5), so it is the discretisation's far
@@ -104,6 +115,7 @@ def test_wall_energy_per_length_matches_read_shockley(walls, d):
     assert walls[d] == pytest.approx(tilt_wall_energy(E, B, d, RC), rel=2e-3)
 
 
+@pytest.mark.serial(reason=ONE_RANK)
 def test_wall_energy_has_the_log_of_the_tilt(walls):
     """The d-dependence: gamma d / (E c^2/8 pi) grows like ln d (the -theta ln theta of
     Read–Shockley): its increments between the spacings are ln 2 + the eps^2/12 change

@@ -175,6 +175,15 @@ def computed(geometry):
     return out
 
 
+# The two theory checks below need the fixture `computed` (6 plates on the fine mesh: 10 s CPU
+# on 2 ranks, the costliest of the file). What 2 ranks add to them, the same annulus forces of
+# the dipole on the bump on any partition, is test_two_ranks_equal_serial's check (to 1e-7, on
+# 2 ranks in the 2-rank pass); the theory is compared once, in the serial pass.
+ONE_RANK = ("the theory comparison of forces that test_two_ranks_equal_serial checks on 2 "
+            "ranks against 1")
+
+
+@pytest.mark.serial(reason=ONE_RANK)
 def test_forces_against_the_theory(computed, comm):
     """Each dislocation's force against F(d) of the theory, within 2 % of |F_0(d)| (the flat
     sheet's attraction, the scale of both parts; measured 0.27-1.03 %, largest at d = 0.38,
@@ -194,6 +203,7 @@ def test_forces_against_the_theory(computed, comm):
     say(comm, f"[dipole] largest difference {worst:.2e} of |F_0|")
 
 
+@pytest.mark.serial(reason=ONE_RANK)
 def test_sign_change_at_the_critical_aspect_ratio(computed, comm):
     """At d = 0.26, d*, 0.38 the pair's relative force F_a - F_b along the line is attractive
     (< 0) at 0.9 alpha_c and repulsive (> 0) at 1.1 alpha_c, as the theory's F (which changes
