@@ -82,7 +82,8 @@ def _fast_jit_lookup() -> None:
       one allreduce makes a failure everyone's (no rank left in a later collective). A module
       not yet compiled is then compiled by the rank that creates its .c file first, the
       others wait for its .c.cached: FFCx's own lock, the one the serial pass's two pytest
-      workers already share the cache by.
+      workers already share the cache by. (A compilation that fails leaves the other rank
+      waiting for that file until the JIT timeout, JIT_WAIT_S; then both raise.)
     - FFCx finds a cached module by listing the cache folder (thousands of files: about 10 ms
       per form); a module this process has loaded once is given again from a dict.
     """
