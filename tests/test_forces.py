@@ -353,6 +353,12 @@ def test_bad_input(comm):
         defect_forces(custom.solve())
 
 
+# 5.5 CPU s on 2 ranks: relax_defects of a cored defect moved in place, with its CSV, is what
+# tests/test_relaxation.py::test_cored_defect_driven_to_the_edge runs on 2 ranks; the path
+# against the closed-form flow is compared serially.
+@pytest.mark.serial(reason="relax_defects of a cored defect moved in place, which tests/"
+                           "test_relaxation.py::test_cored_defect_driven_to_the_edge runs on 2 "
+                           "ranks")
 def test_relaxation_follows_the_closed_form_flow(comm, mpi_tmp_path):
     """A cored disclination (r_c = 0.03) in a free disc, moved in place (its site is a Constant):
     three steps of x <- x + mu F against the same explicit Euler steps with the closed-form force
