@@ -353,6 +353,12 @@ def test_bad_input(comm):
         defect_forces(custom.solve())
 
 
+# 5.5 CPU s on 2 ranks: relax_defects of a cored defect moved in place, with its CSV, is what
+# tests/test_relaxation.py::test_cored_defect_driven_to_the_edge runs on 2 ranks; the path
+# against the closed-form flow is compared serially.
+@pytest.mark.serial(reason="relax_defects of a cored defect moved in place, which tests/"
+                           "test_relaxation.py::test_cored_defect_driven_to_the_edge runs on 2 "
+                           "ranks")
 def test_relaxation_follows_the_closed_form_flow(comm, mpi_tmp_path):
     """A cored disclination (r_c = 0.03) in a free disc, moved in place (its site is a Constant):
     three steps of x <- x + mu F against the same explicit Euler steps with the closed-form force
@@ -564,8 +570,21 @@ def _square_force_checks(plate, state, defect, force):
     return exact, fd, scale, err, spread
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=() if n in FIXED_FAST else pytest.mark.slow)
-                                  for n in FIXED])
+# On 2 ranks the bending growth only: the stretching growth's force, background included, is
+# test_fixed_sources_two_ranks_equal_serial's (2 ranks = 1, to 1e-7, with a stretching growth).
+FIXED_TWO_RANKS = ("bending growth",)
+
+
+def _fixed_marks(name):
+    if name not in FIXED_FAST:
+        return (pytest.mark.slow,)
+    if name not in FIXED_TWO_RANKS:
+        return (pytest.mark.serial(reason="a source whose force test_fixed_sources_two_ranks_"
+                                          "equal_serial checks on 2 ranks against 1"),)
+    return ()
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_fixed_marks(n)) for n in FIXED])
 def test_force_with_fixed_sources(comm, square, name):
     """The force on a cored defect (r_c = 0.02 at (0.4, 0.5) of the issue's square) with each kind
     of source fixed in space, against the derivative of the discrete energy (exact, see
