@@ -33,7 +33,7 @@ from dolfinx.fem.petsc import (
     set_bc,
 )
 
-from fvk_dolfinx import compat, energy, holes, supports
+from fvk_dolfinx import compat, energy, forms, holes, supports
 from fvk_dolfinx.checkpoint import Checkpoint
 from fvk_dolfinx.defects import Defect, FoldLine
 from fvk_dolfinx.foundation import Foundation, check_foundation
@@ -438,8 +438,9 @@ class FvKPlate:
                                     h=self.cell_size) + sum(folds)
         stretching = energy.cip_energy(phi, self.membrane_compliance, 1.0 / E, beta,
                                        dx, dS, ds, h=self.cell_size)
+        foundation = None
         if self.foundation is not None:  # --- foundation hook (fvk_dolfinx.foundation)
-            others.append(self.foundation.energy(self))
+            foundation = self.foundation.energy(self)
 
         def plain_coupling(f):
             return energy.coupling_energy(f, phi, dx, dS, ds, sign=COUPLING_FACET_SIGN)
@@ -458,27 +459,34 @@ class FvKPlate:
                 c += self._load.coupling_terms(self, f, COUPLING_FACET_SIGN)
             return c
 
-        Pi = bending - stretching + coupling(w)
+        # Pi = bending - stretching + rest (+ foundation): each term compiled once
+        rest = coupling(w)
         for f in ([w0] if w0 is not None else []) + ([lam * self.psi] if self.psi else []):
-            Pi -= coupling(f)
-        Pi += sum(e for e in others if e is not None)
+            rest -= coupling(f)
+        rest += sum(e for e in others if e is not None)
+        Pi = bending - stretching + rest + (foundation if foundation is not None else 0)
         self.Pi = Pi
 
-        v, du = ufl.TestFunction(self.W), ufl.TrialFunction(self.W)
-        F = ufl.derivative(Pi, self.evaluation_point, v)
-        J = ufl.derivative(F, self.evaluation_point, du)
-        dPi = _parameter_derivative(Pi, lam)
-        self._F = fem.form(F)
-        self._J = fem.form(J)
-        self._F_lam = (fem.form(ufl.derivative(dPi, self.evaluation_point, v))
-                       if dPi is not None else None)
-        self._energy_forms = {
-            "bending": fem.form(bending),
-            "stretching": fem.form(stretching),
-            "pi_fields": fem.form(Pi),
-        }
-        if self.foundation is not None:  # --- foundation hook: its energy is reported too
-            self._energy_forms["foundation"] = fem.form(self.foundation.energy(self))
+        # Compiled at first use and shared with other plates where the UFL is the same
+        # (fvk_dolfinx.forms): the residual in two parts, the fields' (the same for all
+        # sources) and the sources' (the terms with lam, None without any).
+        u, v, du = self.evaluation_point, ufl.TestFunction(self.W), ufl.TrialFunction(self.W)
+        fields, sources = forms.split_by(Pi, self._lam)
+        dPi = _parameter_derivative(sources, lam) if sources is not None else None
+        self.forms = forms.FormSet(compat.coordinate_degree(self.mesh))
+        for name, form in (("residual", ufl.derivative(fields, u, v)),
+                           ("residual_sources", sources and ufl.derivative(sources, u, v)),
+                           ("jacobian", ufl.derivative(ufl.derivative(Pi, u, v), u, du)),
+                           ("residual_lam", dPi and ufl.derivative(dPi, u, v)),
+                           ("bending", bending), ("stretching", stretching),
+                           *zip(("rest", "rest_sources"), forms.split_by(rest, self._lam)),
+                           ("foundation", foundation)):
+            self.forms.add(name, form)
+
+    # the compiled residual (fields' part), Jacobian and dF/dlam (None without sources)
+    _F = property(lambda self: self.forms["residual"])
+    _J = property(lambda self: self.forms["jacobian"])
+    _F_lam = property(lambda self: self.forms["residual_lam"])
 
     def _build_point_sources(self):
         terms = [t for d in self.defects for t in d.point_terms(self)]
@@ -536,6 +544,8 @@ class FvKPlate:
         with F.localForm() as f:
             f.set(0.0)
         assemble_vector(F, self._F)
+        if (sources := self.forms["residual_sources"]) is not None:
+            assemble_vector(F, sources)
         with F.localForm() as f:
             for source in self.point_sources:
                 source.add_to_local(f.array_w, scale=float(self._lam.value))
@@ -611,11 +621,14 @@ class FvKPlate:
         """Bending and stretching energies and Pi (global values) at (x, lam), by default at
         the plate's current state."""
         self.set_state(x, lam)
-        values = {k: global_sum(self.comm, fem.assemble_scalar(f))
-                  for k, f in self._energy_forms.items()}
+        names = ("bending", "stretching", "rest", "rest_sources", "foundation")
+        values = {k: global_sum(self.comm, fem.assemble_scalar(self.forms[k]))
+                  for k in names if self.forms.ufl_form(k) is not None}
         points = sum(s.evaluate(self.evaluation_point) for s in self.point_sources)
         out = {"bending": values["bending"], "stretching": values["stretching"],
-               "pi": values["pi_fields"] + float(self._lam.value) * points}
+               "pi": (values["bending"] - values["stretching"] + values.get("rest", 0.0)
+                      + values.get("rest_sources", 0.0) + values.get("foundation", 0.0)
+                      + float(self._lam.value) * points)}
         if "foundation" in values:
             out["foundation"] = values["foundation"]
         return out

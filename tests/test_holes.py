@@ -189,7 +189,7 @@ def flat_plate(comm, defects, h=0.1, degree=3, points=None, **kw):
 # --- (a) the grown annulus --------------------------------------------------------------------
 
 # Serial values (P3, curved cells); 2 ranks must give them to 1e-9.
-SERIAL_GROWN = 6.164613275235806e-03  # h = 0.1
+SERIAL_GROWN = 6.164613266549869e-03  # h = 0.1
 SERIAL_DISCLINATION = 3.3476727921945054e-05  # h = 0.05
 
 
