@@ -16,7 +16,8 @@ study or a case file compiles:
 - :func:`split_by` parts a form into the integrals that contain a Constant (the plate's
   strength lam: its sources) and the others, so that a plate's residual is two forms: the
   fields' part, shared by every plate of the same mesh kind, degree, edges, holes,
-  foundation and load, and the (small) sources' part.
+  foundation and load (a reference shape, which enters the bending energy, excepted), and the
+  (small) sources' part.
 
 Quadrature degrees (:func:`with_facet_degrees`): on straight cells UFL's estimate of a
 polynomial integrand's degree is exact (P2: 2 on cells, 3 on facets; P3: 5 and 6; the
