@@ -123,9 +123,6 @@ class FormSet:
         self._ufl[name] = form
         self._compiled.pop(name, None)
 
-    def __contains__(self, name: str) -> bool:
-        return name in self._ufl
-
     def __getitem__(self, name: str) -> fem.Form | None:
         """The compiled form (compiled now if it was not yet: collective)."""
         if name not in self._compiled:
@@ -136,8 +133,3 @@ class FormSet:
 
     def ufl_form(self, name: str) -> ufl.Form | None:
         return self._ufl[name]
-
-    @property
-    def compiled(self) -> tuple[str, ...]:
-        """The names compiled so far."""
-        return tuple(self._compiled)
